@@ -15,7 +15,7 @@ class PlacecamError(Exception):
         if self.path is not None:
             where.append(self.path)
         if record is not None:
-            where.append(f"record {record}")
+            where.append(record if isinstance(record, str) else f"record {record}")
         prefix = ": ".join(where)
         super().__init__(f"{prefix}: {message}" if prefix else message)
 

@@ -1,0 +1,156 @@
+"""Expected cost of pose errors under a Gaussian KDE (the paper's Eqs. 1-3).
+
+Errors x >= 0, a failed localization is x = +inf. f is the Gaussian KDE of the samples with
+bandwidth h; c(x) = min(x, x_max)^p. A KDE sample below zero is costed at its absolute value
+(the same as reflecting the KDE at 0), and a failure costs x_max^p.
+
+Arrays of samples are ``[..., S]`` with NaN padding where a place/camera has fewer than S
+samples, so a whole places x cameras table is costed in one vectorized call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtr
+
+SQRT_2PI = np.sqrt(2.0 * np.pi)
+
+
+@dataclass
+class CostConfig:
+    """Cost and KDE parameters (defaults are the paper's)."""
+
+    p: float = 2.0
+    x_max: float = 2.0
+    bandwidth: float = 0.1
+    n_samples: int = 10_000
+    method: str = "mc"  # "mc" (the paper) or "exact"
+    seed: int = 0
+
+
+def cost_fn(x: np.ndarray, p: float = 2.0, x_max: float = 2.0) -> np.ndarray:
+    """c(x) = min(|x|, x_max)^p; +inf (a failure) costs x_max^p."""
+    return np.minimum(np.abs(x), x_max) ** p
+
+
+def _phi(z: np.ndarray) -> np.ndarray:
+    return np.exp(-0.5 * z * z) / SQRT_2PI
+
+
+def _partial_moments(mu: np.ndarray, h: float, a: float, b: float, kmax: int) -> list[np.ndarray]:
+    """I_k = E[Y^k 1{a <= Y <= b}] for Y ~ N(mu, h^2), k = 0..kmax (recursion on k)."""
+    al = (a - mu) / h
+    be = (b - mu) / h
+    pa, pb = _phi(al), _phi(be)
+    moments = [ndtr(be) - ndtr(al)]
+    for k in range(1, kmax + 1):
+        prev2 = moments[k - 2] if k >= 2 else 0.0
+        moments.append(
+            mu * moments[k - 1] + (k - 1) * h * h * prev2 - h * (b ** (k - 1) * pb - a ** (k - 1) * pa)
+        )
+    return moments
+
+
+def _per_sample_cost_exact(mu: np.ndarray, h: float, p: float, x_max: float) -> np.ndarray:
+    """E[c(|mu + h Z|)] for finite sample values mu (any shape)."""
+    m = x_max
+    if float(p).is_integer():
+        k = int(p)
+        if k % 2 == 0:
+            inside = _partial_moments(mu, h, -m, m, k)
+            e_in, p_in = inside[k], inside[0]
+        else:
+            pos = _partial_moments(mu, h, 0.0, m, k)
+            neg = _partial_moments(mu, h, -m, 0.0, k)
+            e_in = pos[k] - neg[k]  # E[|Y|^k] on [-m, 0] is -E[Y^k] there for odd k
+            p_in = pos[0] + neg[0]
+        return np.maximum(e_in, 0.0) + m**p * np.clip(1.0 - p_in, 0.0, 1.0)
+    # Non-integer p: Gauss-Legendre quadrature of the folded density on [0, m].
+    nodes, weights = np.polynomial.legendre.leggauss(64)
+    y = 0.5 * m * (nodes + 1.0)
+    w = 0.5 * m * weights
+    mu_ = mu[..., None]
+    folded = (_phi((y - mu_) / h) + _phi((y + mu_) / h)) / h
+    e_in = np.sum(w * y**p * folded, axis=-1)
+    p_in = ndtr((m - mu) / h) - ndtr((-m - mu) / h)
+    return e_in + m**p * np.clip(1.0 - p_in, 0.0, 1.0)
+
+
+def expected_cost_exact(
+    samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
+    chunk: int = 2_000_000,
+) -> np.ndarray:
+    """Exact E[c(X)] under the KDE of ``samples`` [..., S] (NaN = padding, inf = failure).
+
+    The KDE is an equal mixture of N(x_i, h^2), so E[c] is the mean over samples of each
+    kernel's expected cost, computed in closed form (truncated-normal moments) for integer p
+    and by quadrature otherwise. Returns [...]; NaN where there is no sample.
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    shape = x.shape[:-1]
+    flat = x.reshape(-1, x.shape[-1])
+    out = np.empty(len(flat))
+    rows = max(1, chunk // max(1, flat.shape[1]))
+    for i in range(0, len(flat), rows):
+        blk = flat[i : i + rows]
+        valid = ~np.isnan(blk)
+        fail = np.isposinf(blk)
+        fin = valid & ~fail
+        c = np.zeros_like(blk)
+        c[fail] = x_max**p
+        if fin.any():
+            c[fin] = _per_sample_cost_exact(blk[fin], h, p, x_max)
+        n = valid.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[i : i + rows] = np.where(n > 0, c.sum(axis=1) / n, np.nan)
+    return out.reshape(shape)
+
+
+def expected_cost_mc(
+    samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
+    n: int = 10_000, rng: np.random.Generator | None = None, chunk_draws: int = 20_000_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Monte Carlo E[c(X)] (the paper's method): draw ``n`` points from the KDE and average.
+
+    A KDE draw picks one sample uniformly and adds h * N(0, 1); a failure sample stays a
+    failure. Returns (mean, standard error), each [...]; NaN where there is no sample.
+    Memory is bounded by ``chunk_draws`` values at a time. Deterministic for a seeded ``rng``.
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    x = np.asarray(samples, dtype=np.float64)
+    shape = x.shape[:-1]
+    flat = x.reshape(-1, x.shape[-1])
+    valid = ~np.isnan(flat)
+    counts = valid.sum(axis=1)
+    # Move valid samples to the front of each row so index k < count picks a real sample.
+    order = np.argsort(~valid, axis=1, kind="stable")
+    packed = np.take_along_axis(flat, order, axis=1)
+    mean = np.full(len(flat), np.nan)
+    se = np.full(len(flat), np.nan)
+    rows = max(1, chunk_draws // max(1, n))
+    todo = np.flatnonzero(counts > 0)
+    for i in range(0, len(todo), rows):
+        r = todo[i : i + rows]
+        k = (rng.random((len(r), n)) * counts[r, None]).astype(np.int64)
+        centres = np.take_along_axis(packed[r], k, axis=1)
+        draws = centres + h * rng.standard_normal((len(r), n))
+        c = np.minimum(np.abs(draws), x_max)
+        c **= p
+        # inf + noise is inf, already costed x_max^p by the min above
+        mean[r] = c.mean(axis=1)
+        se[r] = c.std(axis=1, ddof=1) / np.sqrt(n) if n > 1 else 0.0
+    return mean.reshape(shape), se.reshape(shape)
+
+
+def expected_cost(samples: np.ndarray, conf: CostConfig | None = None) -> np.ndarray:
+    """E[c(X)] by the configured method (``mc``, the paper's, or ``exact``)."""
+    conf = conf or CostConfig()
+    if conf.method == "exact":
+        return expected_cost_exact(samples, conf.bandwidth, conf.p, conf.x_max)
+    if conf.method == "mc":
+        mean, _ = expected_cost_mc(samples, conf.bandwidth, conf.p, conf.x_max, conf.n_samples,
+                                   np.random.default_rng(conf.seed))
+        return mean
+    raise ValueError(f"unknown cost method {conf.method!r} (use 'mc' or 'exact')")

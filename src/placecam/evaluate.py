@@ -1,0 +1,231 @@
+"""Recall per log and per slice, slice failures and compute cost of each policy (Section V).
+
+An image is recalled at (t, r) when t_err <= t and r_err <= r (inclusive, as
+kapture-localization's ``kapture_evaluate.py``); a missing or failed estimate never is.
+A slice fails at a tolerance when its recall is below that tolerance's failure threshold
+(the paper: 30 % at 0.25 m, 50 % at 0.5 m, 70 % at 5 m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .fileio import write_table, write_text
+from .policies import POLICY_NAMES, Choice, PolicyConfig, QueryContext, build_context, run_policies
+from .selection import Selection
+
+
+@dataclass
+class EvalConfig:
+    thresholds: list[tuple[float, float]] = field(
+        default_factory=lambda: [(0.25, 2.0), (0.5, 5.0), (5.0, 10.0)]
+    )
+    failure_recall: list[float] = field(default_factory=lambda: [0.30, 0.50, 0.70])
+    policies: list[str] | None = None
+    seed: int = 0
+
+
+def threshold_label(t: float, r: float) -> str:
+    ts = f"{t:g}".lstrip("0") if t < 1 else f"{t:g}"
+    return f"{ts}m/{r:g}deg"
+
+
+def recall_flags(t_err: np.ndarray, r_err: np.ndarray, thresholds) -> np.ndarray:
+    """[N x T] booleans: recalled at each (t, r); NaN/inf errors are never recalled."""
+    t_err = np.asarray(t_err, dtype=np.float64)
+    r_err = np.asarray(r_err, dtype=np.float64)
+    return np.stack([(t_err <= t) & (r_err <= r) for t, r in thresholds], axis=-1)
+
+
+@dataclass
+class Evaluation:
+    per_frame: pd.DataFrame
+    summary: pd.DataFrame  # policy x (log, threshold) recall in percent
+    slices: pd.DataFrame
+    failures: pd.DataFrame
+    compute: pd.DataFrame
+    conf: EvalConfig
+
+    def save(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write summary.{md,csv,tex}, slices.csv, failures.csv, compute.csv, per_frame.parquet."""
+        out = Path(out_dir)
+        paths = {
+            "summary_md": write_text(out / "summary.md", summary_markdown(self)),
+            "summary_csv": write_table(summary_long(self), out / "summary.csv"),
+            "summary_tex": write_text(out / "summary.tex", summary_latex(self)),
+            "slices": write_table(self.slices, out / "slices.csv"),
+            "failures": write_table(self.failures, out / "failures.csv"),
+            "compute": write_table(self.compute, out / "compute.csv"),
+            "per_frame": write_table(self.per_frame, out / "per_frame.parquet"),
+        }
+        return paths
+
+
+def _choice_errors(ctx: QueryContext, ch: Choice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    C = len(ctx.cameras)
+    rows = np.arange(len(ch.camera_idx))
+    ci = np.clip(ch.camera_idx, 0, C - 1)
+    t = np.where(ch.camera_idx == C, ctx.gpnp_t_err, ctx.t_err[rows, ci])
+    r = np.where(ch.camera_idx == C, ctx.gpnp_r_err, ctx.r_err[rows, ci])
+    none = ch.camera_idx < 0
+    t = np.where(none | np.isnan(t), np.inf, t)
+    r = np.where(none | np.isnan(r), np.inf, r)
+    # Compute: a single-camera policy pays its camera; an all-camera policy pays every camera.
+    run_all = ctx.runtime.sum(axis=1)
+    run_one = np.where(ch.camera_idx >= 0, ctx.runtime[rows, ci], 0.0)
+    sec = np.where(ch.n_localized > 1, run_all, run_one)
+    sec = np.where(ch.camera_idx == C, run_all + ctx.gpnp_runtime, sec)
+    return t, r, sec
+
+
+def evaluate(
+    results: pd.DataFrame, frames: pd.DataFrame, selection: Selection,
+    conf: EvalConfig | None = None, source: str = "<query>",
+) -> Evaluation:
+    """Run every policy on the query results and tabulate recall, failures and compute."""
+    conf = conf or EvalConfig()
+    frames = frames.sort_values("timestamp").reset_index(drop=True)
+    gt = frames[["x", "y", "z"]].to_numpy(float)
+    bad = ~np.isfinite(gt).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"query frame {frames['timestamp'].iloc[i]} has no ground truth: it cannot be evaluated",
+            source, f"row {i}",
+        )
+    pconf = PolicyConfig(seed=conf.seed, thresholds=list(conf.thresholds))
+    ctx = build_context(results, frames, selection, pconf, source)
+    names = conf.policies or [n for n in POLICY_NAMES if n != "gpnp" or ctx.has_gpnp.any()]
+    choices = run_policies(ctx, names)
+
+    s, d = selection.places.route.project(gt)
+    slice_id = selection.segmentation.slice_of(s)
+    on_route = (slice_id >= 0) & (d <= selection.config.places.max_offroute_m)
+    seg = selection.segmentation.slices.set_index("slice_id")
+    labels = [threshold_label(t, r) for t, r in conf.thresholds]
+
+    parts = []
+    for name, ch in choices.items():
+        t, r, sec = _choice_errors(ctx, ch)
+        flags = recall_flags(t, r, conf.thresholds)
+        C = len(ctx.cameras)
+        cam = np.array([("gpnp" if k == C else (ctx.cameras[k] if k >= 0 else "")) for k in ch.camera_idx])
+        df = pd.DataFrame({
+            "policy": name, "timestamp": ctx.timestamps, "slice_id": slice_id, "on_route": on_route,
+            "s_m": s, "place_id": ctx.place_idx, "camera": cam, "t_err_m": t, "r_err_deg": r,
+            "n_localized": ch.n_localized, "seconds": sec,
+        })
+        for j in range(len(labels)):
+            df[f"recalled_{j}"] = flags[:, j]
+        parts.append(df)
+    per_frame = pd.concat(parts, ignore_index=True)
+    per_frame["log"] = np.where(
+        per_frame["slice_id"] >= 0,
+        seg["log"].reindex(per_frame["slice_id"].clip(lower=0)).to_numpy(),
+        "",
+    )
+    pf = per_frame[per_frame["on_route"]]
+    rec_cols = [f"recalled_{j}" for j in range(len(labels))]
+
+    by_log = pf.groupby(["policy", "log"], sort=False)[rec_cols].mean() * 100.0
+    overall = pf.groupby("policy", sort=False)[rec_cols].mean() * 100.0
+    overall["log"] = "All"
+    overall = overall.reset_index().set_index(["policy", "log"])
+    allrec = pd.concat([by_log, overall])
+    allrec.columns = labels
+    summary = allrec.stack().unstack(["log"]).unstack()  # policy x (log, threshold)
+    log_order = list(dict.fromkeys(selection.segmentation.slices["log"])) + ["All"]
+    log_order = [lg for lg in log_order if lg in summary.columns.get_level_values(0)]
+    summary = summary.reindex(columns=pd.MultiIndex.from_product([log_order, labels]))
+    summary = summary.reindex([n for n in names])
+
+    sl = pf.groupby(["policy", "slice_id"], sort=False)[rec_cols].mean().reset_index()
+    sl["n_frames"] = pf.groupby(["policy", "slice_id"], sort=False).size().to_numpy()
+    sl = sl.join(seg[["log", "env", "s_start_m", "s_end_m"]], on="slice_id")
+    for j in range(len(labels)):
+        sl = sl.rename(columns={f"recalled_{j}": f"recall_{j}"})
+        sl[f"failed_{j}"] = sl[f"recall_{j}"] < conf.failure_recall[j]
+    sl["length_km"] = (sl["s_end_m"] - sl["s_start_m"]) / 1000.0
+
+    frows = []
+    for name in names:
+        x = sl[sl["policy"] == name]
+        for j, (t, r) in enumerate(conf.thresholds):
+            nf = int(x[f"failed_{j}"].sum())
+            frows.append({
+                "policy": name, "tolerance_m": t, "tolerance_deg": r,
+                "failure_recall": conf.failure_recall[j], "failed_slices": nf,
+                "total_slices": len(x), "percent": 100.0 * nf / max(len(x), 1),
+                "km_failed": float(x.loc[x[f"failed_{j}"], "length_km"].sum()),
+            })
+    failures = pd.DataFrame(frows)
+
+    comp = pf.groupby("policy", sort=False).agg(
+        cameras_per_frame=("n_localized", "mean"), seconds_per_frame=("seconds", "mean"),
+        frames=("timestamp", "size"),
+    ).reindex(names).reset_index()
+    comp["name"] = comp["policy"].map(POLICY_NAMES)
+    return Evaluation(per_frame, summary, sl, failures, comp, conf)
+
+
+def summary_long(ev: Evaluation) -> pd.DataFrame:
+    """The summary as a long table: policy, name, log, threshold, recall_percent."""
+    s = ev.summary.stack(level=[0, 1], future_stack=True).rename("recall_percent").reset_index()
+    s.columns = ["policy", "log", "threshold", "recall_percent"]
+    s.insert(1, "name", s["policy"].map(POLICY_NAMES))
+    return s
+
+
+def _fmt(v: float) -> str:
+    return "-" if not np.isfinite(v) else f"{v:.1f}"
+
+
+def summary_markdown(ev: Evaluation) -> str:
+    """Table I layout: rows policies, columns log x threshold (recall %)."""
+    cols = list(ev.summary.columns)
+    head = "| Method | " + " | ".join(f"{lg} {th}" for lg, th in cols) + " |"
+    sep = "|---|" + "---:|" * len(cols)
+    lines = [head, sep]
+    for pol, row in ev.summary.iterrows():
+        lines.append(f"| {POLICY_NAMES.get(pol, pol)} | " + " | ".join(_fmt(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def summary_latex(ev: Evaluation) -> str:
+    """Table I as a LaTeX tabular (booktabs), best value per column in bold."""
+    logs = list(dict.fromkeys(ev.summary.columns.get_level_values(0)))
+    ths = list(dict.fromkeys(ev.summary.columns.get_level_values(1)))
+    ranked = ev.summary.drop(index=[p for p in ev.summary.index if p.startswith("oracle")], errors="ignore")
+    best = ranked.max(axis=0)
+    out = ["\\begin{tabular}{l|" + "|".join(["c" * len(ths)] * len(logs)) + "}", "\\toprule"]
+    out.append("Method & " + " & ".join(f"\\multicolumn{{{len(ths)}}}{{c}}{{{lg}}}" for lg in logs) + " \\\\")
+    tex_th = [th.replace("deg", "\\textdegree") for th in ths]
+    out.append(" & " + " & ".join(tex_th * len(logs)) + " \\\\")
+    out.append("\\midrule")
+    for pol, row in ev.summary.iterrows():
+        cells = []
+        for col, v in row.items():
+            s = _fmt(v)
+            if not pol.startswith("oracle") and np.isfinite(v) and np.isclose(v, best[col]):
+                s = f"\\textbf{{{s}}}"
+            cells.append(s)
+        out.append(f"{POLICY_NAMES.get(pol, pol)} & " + " & ".join(cells) + " \\\\")
+    out += ["\\bottomrule", "\\end{tabular}"]
+    return "\n".join(out) + "\n"
+
+
+def failures_markdown(ev: Evaluation) -> str:
+    """Failed slices per policy (rows) and tolerance (columns): count/total and km of road."""
+    f = ev.failures
+    tols = list(dict.fromkeys(zip(f["tolerance_m"], f["failure_recall"])))
+    head = "| Method | " + " | ".join(f"{t:g} m (recall < {100 * r:.0f} %)" for t, r in tols) + " |"
+    lines = [head, "|---|" + "---:|" * len(tols)]
+    for pol, g in f.groupby("policy", sort=False):
+        cells = [f"{r.failed_slices}/{r.total_slices} ({r.km_failed:.1f} km)" for r in g.itertuples()]
+        lines.append(f"| {POLICY_NAMES.get(pol, pol)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,339 @@
+"""Local features per image, cached per traverse in HDF5 (hloc-style, keyed by image name).
+
+Default: pycolmap SIFT on CPU (one thread per extractor; parallelize across images). Precomputed
+kapture local features (e.g. R2D2 keypoints + descriptors) can be imported instead with
+:func:`import_kapture_features`, after which the rest of the pipeline runs unchanged.
+
+HDF5 layout, one group per image name (the kapture record name, e.g. ``FL/000012.png``)::
+
+    <name>/keypoints     [N x 2] float32, pixels, COLMAP convention (centre of the first pixel
+                         at (0.5, 0.5))
+    <name>/scales        [N] float32 (1.0 when unknown)
+    <name>/orientations  [N] float32 radians (0.0 when unknown)
+    <name>/descriptors   [N x D] uint8 (SIFT) or float32 (imported)
+    <name>.attrs         image_size = (width, height); error = "<reason>" for a failed image
+    /.attrs              conf (JSON), placecam_features = 1
+
+A failed image (missing, unreadable, truncated) is stored as an empty group with an ``error``
+attribute, so a resumed run does not retry it and later stages report the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Iterable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, StageError
+
+log = logging.getLogger(__name__)
+
+default_conf: dict = {
+    "type": "sift",
+    "max_keypoints": 4096,
+    "first_octave": 0,  # 0: ~330 keypoints on 640x480 street images, localizes as well as -1
+    "peak_threshold": 0.02 / 3,
+    "resize": 1.0,  # image scale applied before extraction; keypoints are mapped back
+    "upright": False,
+}
+
+_EXTRACTORS: dict[str, object] = {}
+
+
+def merge_conf(default: dict, conf: dict | None) -> dict:
+    """``default`` updated with ``conf`` (unknown keys are an error: they are usually typos)."""
+    out = dict(default)
+    for k, v in (conf or {}).items():
+        if k not in default:
+            raise InputError(f"unknown option {k!r}; known: {sorted(default)}", "conf")
+        out[k] = v
+    return out
+
+
+def quiet_colmap() -> None:
+    """Silence pycolmap's glog INFO/WARNING lines (they go to stderr)."""
+    import pycolmap
+
+    pycolmap.logging.minloglevel = 2
+
+
+def _extractor(conf: dict):
+    import pycolmap
+
+    key = json.dumps(conf, sort_keys=True)
+    ex = _EXTRACTORS.get(key)
+    if ex is None:
+        quiet_colmap()
+        o = pycolmap.FeatureExtractionOptions()
+        o.num_threads = 1
+        o.use_gpu = False
+        o.sift.max_num_features = int(conf["max_keypoints"])
+        o.sift.first_octave = int(conf["first_octave"])
+        o.sift.peak_threshold = float(conf["peak_threshold"])
+        o.sift.upright = bool(conf["upright"])
+        ex = pycolmap.FeatureExtractor.create(o, device=pycolmap.Device.cpu)
+        _EXTRACTORS[key] = ex
+    return ex
+
+
+def read_gray(path: str | Path) -> np.ndarray:
+    """Read an image as grayscale uint8 [H x W]; raise OSError/ValueError if missing or broken."""
+    from PIL import Image
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"image not found: {path}")
+    with Image.open(path) as im:
+        im.load()  # a truncated file fails here
+        return np.asarray(im.convert("L"))
+
+
+def extract_array(gray: np.ndarray, conf: dict | None = None) -> dict:
+    """SIFT features of a grayscale uint8 image [H x W].
+
+    Returns ``keypoints [N x 2]`` (COLMAP pixel convention), ``scales [N]``,
+    ``orientations [N]``, ``descriptors [N x 128] uint8`` and ``image_size (W, H)``.
+    """
+    conf = merge_conf(default_conf, conf)
+    h, w = gray.shape[:2]
+    img = gray
+    s = float(conf["resize"])
+    if s != 1.0:
+        from PIL import Image
+
+        nw, nh = max(1, round(w * s)), max(1, round(h * s))
+        img = np.asarray(Image.fromarray(gray).resize((nw, nh), Image.BILINEAR))
+    kps, desc = _extractor(conf).extract_from_uint8_array(np.ascontiguousarray(img))
+    arr = np.array(
+        [[k.x, k.y, k.compute_scale(), k.compute_orientation()] for k in kps], dtype=np.float32
+    ).reshape(-1, 4)
+    if s != 1.0:
+        sx, sy = w / img.shape[1], h / img.shape[0]
+        arr[:, 0] *= sx
+        arr[:, 1] *= sy
+        arr[:, 2] *= 0.5 * (sx + sy)
+    return {
+        "keypoints": arr[:, :2].copy(),
+        "scales": arr[:, 2].copy(),
+        "orientations": arr[:, 3].copy(),
+        "descriptors": np.asarray(desc.data, dtype=np.uint8).reshape(len(arr), -1),
+        "image_size": (int(w), int(h)),
+    }
+
+
+def extract_image(path: str | Path, conf: dict | None = None) -> dict:
+    """Features of one image file (see :func:`extract_array`); raises on unreadable images."""
+    return extract_array(read_gray(path), conf)
+
+
+def _extract_job(args) -> tuple[str, dict | None, str | None]:
+    name, path, conf = args
+    try:
+        return name, extract_image(path, conf), None
+    except Exception as exc:  # one broken image must not stop the run
+        return name, None, f"{type(exc).__name__}: {exc}"
+
+
+def write_features(f, name: str, feats: dict | None, error: str | None = None) -> None:
+    """Write one image's features (or its failure) into an open h5py File."""
+    if name in f:
+        del f[name]
+    g = f.create_group(name)
+    if feats is None:
+        g.attrs["error"] = error or "unknown error"
+        return
+    g.create_dataset("keypoints", data=np.asarray(feats["keypoints"], np.float32))
+    g.create_dataset("scales", data=np.asarray(feats["scales"], np.float32))
+    g.create_dataset("orientations", data=np.asarray(feats["orientations"], np.float32))
+    g.create_dataset("descriptors", data=feats["descriptors"])
+    g.attrs["image_size"] = np.asarray(feats["image_size"], np.int64)
+
+
+def read_features(f, name: str) -> dict:
+    """One image's features from an open h5py File (or a path).
+
+    Raises KeyError when the image is not in the file and :class:`StageError` with the stored
+    reason when its extraction failed.
+    """
+    if isinstance(f, (str, Path)):
+        import h5py
+
+        with h5py.File(f, "r") as fh:
+            return read_features(fh, name)
+    if name not in f:
+        raise KeyError(name)
+    g = f[name]
+    if "error" in g.attrs:
+        raise StageError(str(g.attrs["error"]), None, name)
+    return {
+        "keypoints": g["keypoints"][()],
+        "scales": g["scales"][()],
+        "orientations": g["orientations"][()],
+        "descriptors": g["descriptors"][()],
+        "image_size": tuple(int(v) for v in g.attrs["image_size"]),
+    }
+
+
+def list_images(f) -> dict[str, str | None]:
+    """Image names in an open h5py File -> failure reason (None when features exist)."""
+    out: dict[str, str | None] = {}
+
+    def visit(name, obj):
+        import h5py
+
+        if isinstance(obj, h5py.Group) and ("keypoints" in obj or "error" in obj.attrs):
+            out[name] = str(obj.attrs["error"]) if "error" in obj.attrs else None
+
+    f.visititems(visit)
+    return out
+
+
+def main(
+    traverse_dir: str | Path,
+    out_h5: str | Path,
+    conf: dict | None = None,
+    workers: int = 1,
+    cameras: Iterable[str] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Extract features of every image of a kapture traverse into ``out_h5``.
+
+    Images already in the file (features or a recorded failure) are skipped, so a killed run
+    resumes; the file is flushed after every image. ``workers`` > 1 uses a process pool.
+    Returns ``out_h5``.
+    """
+    import h5py
+    from tqdm import tqdm
+
+    from .kapture_io import read_traverse
+
+    conf = merge_conf(default_conf, conf)
+    if conf["type"] != "sift":
+        raise InputError(f"unknown feature type {conf['type']!r} (use 'sift', or import kapture "
+                         "features with import_kapture_features)", "conf")
+    tr = read_traverse(traverse_dir)
+    cams = set(cameras) if cameras is not None else None
+    jobs = []
+    for fr in tr.frames:
+        for cam, name in sorted(fr.images.items()):
+            if cams is None or cam in cams:
+                jobs.append((name, str(tr.image_path(fr, cam)), conf))
+    out_h5 = Path(out_h5)
+    out_h5.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(out_h5, "a") as f:
+        old = f.attrs.get("conf")
+        if old is not None and json.loads(old) != conf and len(f.keys()):
+            raise InputError(
+                f"the file holds features extracted with another configuration ({old}); "
+                "delete it or choose another output", out_h5)
+        f.attrs["conf"] = json.dumps(conf, sort_keys=True)
+        f.attrs["placecam_features"] = 1
+        done = list_images(f)
+        todo = [j for j in jobs if j[0] not in done]
+        log.info("%s: %d images, %d to extract", traverse_dir, len(jobs), len(todo))
+        bar = tqdm(total=len(todo), desc="features", unit="img", disable=not progress)
+        n_fail = 0
+
+        def store(res):
+            nonlocal n_fail
+            name, feats, err = res
+            if err is not None:
+                n_fail += 1
+                log.warning("%s: %s", name, err)
+            write_features(f, name, feats, err)
+            f.flush()
+            bar.update(1)
+
+        if workers <= 1 or len(todo) < 2:
+            for j in todo:
+                store(_extract_job(j))
+        else:
+            pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_colmap)
+            try:
+                for res in pool.map(_extract_job, todo, chunksize=8):
+                    store(res)
+            finally:
+                pool.shutdown(wait=True)  # never terminate: glog would dump stacks
+        bar.close()
+    if n_fail:
+        log.warning("%s: %d images failed (reasons stored in %s)", traverse_dir, n_fail, out_h5)
+    return out_h5
+
+
+def import_kapture_features(
+    kapture_dir: str | Path,
+    out_h5: str | Path,
+    keypoints_type: str | None = None,
+    descriptors_type: str | None = None,
+    pixel_offset: float = 0.0,
+) -> Path:
+    """Import precomputed kapture local features (``reconstruction/keypoints/<type>``,
+    ``reconstruction/descriptors/<type>``) into placecam's HDF5 layout.
+
+    kapture keypoints are stored as-is (x, y[, ...]) plus ``pixel_offset`` (0.0 by default, as
+    kapture-localization passes them to COLMAP; use 0.5 for features whose first pixel centre
+    is at (0, 0) to get COLMAP's convention exactly). Descriptors keep their dtype. Images
+    without features are recorded as failures. Returns ``out_h5``.
+    """
+    import h5py
+    import kapture
+    from kapture.io.csv import kapture_from_dir
+    from kapture.io.features import (
+        get_descriptors_fullpath,
+        get_keypoints_fullpath,
+        image_descriptors_from_file,
+        image_keypoints_from_file,
+    )
+
+    kapture_dir = Path(kapture_dir)
+    try:
+        kd = kapture_from_dir(str(kapture_dir), skip_list=[kapture.Points3d, kapture.Observations,
+                                                           kapture.Matches, kapture.GlobalFeatures])
+    except Exception as exc:
+        raise InputError(f"kapture could not read the dataset: {exc}", kapture_dir) from exc
+    if not kd.keypoints or not kd.descriptors:
+        raise InputError("the dataset has no local features (reconstruction/keypoints and "
+                         "reconstruction/descriptors)", kapture_dir)
+    kt = keypoints_type or sorted(kd.keypoints)[0]
+    dt = descriptors_type or sorted(kd.descriptors)[0]
+    if kt not in kd.keypoints or dt not in kd.descriptors:
+        raise InputError(f"feature type not found: keypoints {sorted(kd.keypoints)}, "
+                         f"descriptors {sorted(kd.descriptors)}", kapture_dir)
+    kps, dsc = kd.keypoints[kt], kd.descriptors[dt]
+    sizes = {}
+    for sid, s in kd.sensors.items():
+        if s.sensor_type == "camera":
+            sizes[sid] = (int(float(s.camera_params[0])), int(float(s.camera_params[1])))
+    out_h5 = Path(out_h5)
+    out_h5.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_h5.with_name(out_h5.name + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["conf"] = json.dumps({"type": f"kapture:{kt}/{dt}", "pixel_offset": pixel_offset})
+        f.attrs["placecam_features"] = 1
+        for _ts, sid, name in kapture.flatten(kd.records_camera, is_sorted=True):
+            if name not in kps or name not in dsc:
+                write_features(f, name, None, f"no kapture features of type {kt}/{dt}")
+                continue
+            k = image_keypoints_from_file(get_keypoints_fullpath(kt, str(kapture_dir), name),
+                                          kps.dtype, kps.dsize)
+            d = image_descriptors_from_file(get_descriptors_fullpath(dt, str(kapture_dir), name),
+                                            dsc.dtype, dsc.dsize)
+            if len(k) != len(d):
+                raise InputError(f"{len(k)} keypoints but {len(d)} descriptors", kapture_dir, name)
+            k = np.asarray(k, np.float64)
+            n = len(k)
+            feats = {
+                "keypoints": (k[:, :2] + pixel_offset).astype(np.float32),
+                "scales": np.ones(n, np.float32),
+                "orientations": np.zeros(n, np.float32),
+                "descriptors": np.asarray(d),
+                "image_size": sizes.get(sid, (0, 0)),
+            }
+            write_features(f, name, feats)
+    os.replace(tmp, out_h5)
+    return out_h5

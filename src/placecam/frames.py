@@ -1,0 +1,54 @@
+"""The frames table: per timestamp, the ground-truth vehicle position and the coarse prior.
+
+Columns: ``timestamp, x, y, z`` (ground truth; NaN when unknown) and ``prior_x, prior_y,
+prior_z`` (GNSS or retrieval prior; NaN when there is no fix). It is read from a kapture
+dataset folder or from a CSV/parquet file with these columns, so results from any pipeline
+can be selected and evaluated.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .dataset import Traverse
+from .errors import InputError
+from .fileio import read_table
+
+FRAME_COLUMNS = ["timestamp", "x", "y", "z", "prior_x", "prior_y", "prior_z"]
+
+
+def frames_from_traverse(traverse: Traverse) -> pd.DataFrame:
+    """The frames table of a traverse, in timestamp order."""
+    gt = traverse.frame_positions()
+    prior = traverse.gnss_positions()
+    df = pd.DataFrame({
+        "timestamp": np.array([f.timestamp for f in traverse.frames], dtype=np.int64),
+        "x": gt[:, 0], "y": gt[:, 1], "z": gt[:, 2],
+        "prior_x": prior[:, 0], "prior_y": prior[:, 1], "prior_z": prior[:, 2],
+    })
+    return df.sort_values("timestamp").reset_index(drop=True)
+
+
+def read_frames(path: str | Path) -> pd.DataFrame:
+    """Frames table from a kapture dataset folder or a table file (timestamp, x, y, z, prior_*)."""
+    path = Path(path)
+    if path.is_dir():
+        from .kapture_io import read_traverse
+
+        return frames_from_traverse(read_traverse(path))
+    df = read_table(path)
+    if "timestamp" not in df.columns:
+        raise InputError("missing column 'timestamp' (need timestamp, x, y, z[, prior_x, prior_y, prior_z])", path)
+    for c in FRAME_COLUMNS[1:]:
+        if c not in df.columns:
+            df[c] = np.nan
+        df[c] = pd.to_numeric(df[c], errors="coerce").astype("float64")
+    df["timestamp"] = df["timestamp"].astype("int64")
+    dup = df.duplicated("timestamp")
+    if dup.any():
+        i = int(np.flatnonzero(dup.to_numpy())[0])
+        raise InputError(f"duplicate timestamp {df['timestamp'].iloc[i]}", path, f"row {i}")
+    return df[FRAME_COLUMNS].sort_values("timestamp").reset_index(drop=True)

@@ -1,0 +1,566 @@
+"""Ford Autonomous Vehicle dataset -> kapture traverses (the paper's data).
+
+One log folder of the published layout (see docs/fordav.md)::
+
+    <date>/<vehicle>/Log<n>/                     e.g. 2017-08-04/V2/Log1/
+      <date>-<vehicle>-Log<n>.bag                ROS1 bag: /pose_ground_truth, /gps, ...
+      <date>-<vehicle>-Log<n>-FL/<t_us>.png      one folder per camera (or just FL/, FR/, ...)
+      <date>-<vehicle>-Log<n>-FR/...
+
+plus a calibration folder (``Calibration-<vehicle>/<vehicle>/`` as published) with
+``camera<Name>_body.yaml`` and ``camera<Name>Intrinsics.yaml``.
+
+Frames (verified, see docs/fordav.md): the map frame is north-east-down with its origin at
+42.294319 N, -83.223275 E; ``/pose_ground_truth`` is the pose of the vehicle ``body`` frame
+(x forward, y right, z down) in the map frame, i.e. ``map_from_body``; the extrinsics are
+``body_from_camera`` with the camera's optical axes (x right, y down, z forward). placecam's rig
+is the body frame: trajectories hold ``rig_from_world = body_from_map`` and rigs hold
+``cam_from_rig = camera_from_body``. Timestamps are integer microseconds (the image names).
+GNSS priors are ``/gps`` fixes in the same map frame (NED at the origin).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..dataset import Camera, Frame, Traverse
+from ..errors import InputError
+from ..fileio import write_json
+from ..geometry import Pose
+from . import fordav_calib as calib
+from .enu import geodetic_to_ned
+from .rosbag_io import read_fix_topic, read_pose_topic
+from .slices import Slice, logs_table, overlapping_slices, subset_traverse
+from .trajectory import cumulative_distance, interpolate_poses, subsample_by_distance
+
+log = logging.getLogger(__name__)
+
+MAP_ORIGIN_LAT = 42.294319
+MAP_ORIGIN_LON = -83.223275
+MARKER = "fordav_import.json"
+RIG_ID = "rig"
+
+# The paper's experiment (Sec. IV-A): logs 1-5 and their environments; mapping 2017-08-04 V2,
+# training 2017-08-04 V3, query 2017-10-26 (vehicle not stated in the paper; V2 is the one the
+# public readers use).
+PAPER_ENVS = {1: "Highway", 2: "Airport", 3: "Urban", 4: "University", 5: "Suburban"}
+PAPER_TRAVERSES = {
+    "mapping": ("2017-08-04", "V2"),
+    "training": ("2017-08-04", "V3"),
+    "query": ("2017-10-26", "V2"),
+}
+
+
+@dataclass
+class FordAVConfig:
+    """Everything about the layout that could differ from the documented one (see docs)."""
+
+    cameras: tuple[str, ...] = ("FL", "FR", "SL", "SR")
+    spacing_m: float = 1.0
+    pose_topic: str = "/pose_ground_truth"
+    gps_topic: str | None = "/gps"
+    pose_clock: str = "header"  # "header" stamps or "bag" record times
+    gps_clock: str = "header"
+    image_dirs: tuple[str, ...] = ("{log}-{cam}", "{cam}")
+    image_ext: str = ".png"
+    image_time_scale_ns: int = 1000  # image names are microseconds
+    extrinsics_pattern: str = calib.EXTRINSICS_PATTERN
+    intrinsics_pattern: str = calib.INTRINSICS_PATTERN
+    intrinsics_key: str = "K"
+    extrinsics_direction: str = "parent_from_child"
+    body_frame: str | None = "body"
+    origin_lat: float = MAP_ORIGIN_LAT
+    origin_lon: float = MAP_ORIGIN_LON
+    origin_alt: float | None = None  # None: align the GNSS height to the ground truth (median)
+    sync_tol_us: int = 10_000
+    max_pose_gap_s: float = 0.1
+    max_gnss_gap_s: float = 1.0
+    skip_uncovered: bool = False
+    copy_mode: str = "copy"  # copy | hardlink | symlink
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FordLog:
+    """A loaded log: the traverse (image paths relative to records_data) and source images."""
+
+    traverse: Traverse
+    sources: dict[str, Path]  # relative kapture image path -> source file
+    info: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------- inputs
+
+
+def find_bags(log_dir: Path, bag: str | Path | None = None) -> list[Path]:
+    """The ROS bag(s) of a log: ``bag`` if given, else every ``*.bag`` in the folder."""
+    if bag is not None:
+        p = Path(bag)
+        if not p.is_file():
+            raise InputError("ROS bag not found", p)
+        return [p]
+    bags = sorted(Path(log_dir).glob("*.bag"))
+    if not bags:
+        raise InputError("no ROS bag (*.bag) in the log folder; pass --bag", log_dir)
+    return bags
+
+
+def log_id_of(log_dir: Path, bags: list[Path]) -> str:
+    """The log id used in folder names, e.g. ``2017-08-04-V2-Log1`` (the bag's stem)."""
+    return bags[0].stem if bags else Path(log_dir).name
+
+
+def list_images(log_dir: Path, log_id: str, cam: str, cfg: FordAVConfig) -> tuple[Path, dict[int, Path]]:
+    """The camera's image folder and its images by integer timestamp (microseconds)."""
+    tried = []
+    folder = None
+    for pat in cfg.image_dirs:
+        d = Path(log_dir) / pat.format(log=log_id, cam=cam)
+        tried.append(d)
+        if d.is_dir():
+            folder = d
+            break
+    if folder is None:
+        raise InputError(
+            f"no image folder for camera {cam} (tried: {', '.join(str(t) for t in tried)})", log_dir
+        )
+    files = sorted(folder.glob(f"*{cfg.image_ext}"))
+    if not files:  # a tarball extracted with its own top folder
+        subs = [d for d in folder.iterdir() if d.is_dir()]
+        if len(subs) == 1:
+            files = sorted(subs[0].glob(f"*{cfg.image_ext}"))
+    if not files:
+        raise InputError(f"no {cfg.image_ext} images for camera {cam}", folder)
+    out: dict[int, Path] = {}
+    for f in files:
+        try:
+            ts = int(f.stem)
+        except ValueError:
+            raise InputError("image name is not an integer timestamp", f) from None
+        out[ts] = f
+    return folder, out
+
+
+def group_frames(images: dict[str, dict[int, Path]], cameras: list[str], tol: int) -> list[tuple[int, dict[str, Path]]]:
+    """Frames of synchronized images: the first camera's timestamps, the others' nearest ones.
+
+    A frame needs every camera within ``tol`` (same unit as the names); others are dropped.
+    """
+    ref = cameras[0]
+    ref_ts = np.array(sorted(images[ref]), dtype=np.int64)
+    matched = {ref: ref_ts}
+    ok = np.ones(len(ref_ts), bool)
+    for cam in cameras[1:]:
+        ts = np.array(sorted(images[cam]), dtype=np.int64)
+        j = np.clip(np.searchsorted(ts, ref_ts), 1, max(len(ts) - 1, 1))
+        cand = np.stack([ts[j - 1], ts[np.minimum(j, len(ts) - 1)]], axis=1)
+        best = cand[np.arange(len(ref_ts)), np.argmin(np.abs(cand - ref_ts[:, None]), axis=1)]
+        ok &= np.abs(best - ref_ts) <= tol
+        matched[cam] = best
+    dropped = int((~ok).sum())
+    if dropped:
+        log.warning("%d of %d %s images have no synchronized image of every camera; dropped", dropped, len(ref_ts), ref)
+    frames = []
+    for k in np.flatnonzero(ok):
+        frames.append((int(ref_ts[k]), {c: images[c][int(matched[c][k])] for c in cameras}))
+    return frames
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return int(im.width), int(im.height)
+    except Exception as exc:
+        raise InputError(f"not a readable image: {exc}", path) from exc
+
+
+def load_rig(calib_dir: Path, cameras: list[str], cfg: FordAVConfig) -> tuple[dict[str, Pose], dict[str, np.ndarray]]:
+    """``cam_from_rig`` and PINHOLE ``[fx, fy, cx, cy]`` of each camera from the calibration."""
+    cam_from_rig, params = {}, {}
+    for cam in cameras:
+        name = calib.FORD_CAMERA_NAMES.get(cam)
+        if name is None:
+            raise InputError(f"unknown camera {cam!r} (known: {', '.join(calib.FORD_CAMERA_NAMES)})")
+        body_from_cam = calib.read_extrinsics(
+            calib_dir / cfg.extrinsics_pattern.format(name=name), cfg.body_frame, cfg.extrinsics_direction
+        )
+        cam_from_rig[cam] = body_from_cam.inverse()
+        params[cam] = calib.read_intrinsics(calib_dir / cfg.intrinsics_pattern.format(name=name), cfg.intrinsics_key)
+    return cam_from_rig, params
+
+
+def calibration_candidates(log_dir: Path, vehicle: str | None = None, root: Path | None = None) -> list[Path]:
+    """Where a log's calibration is looked for when --calib is not given."""
+    log_dir = Path(log_dir)
+    c = [log_dir, log_dir / "calibration", log_dir / "Calibration"]
+    if vehicle:
+        for base in [p for p in [root, *log_dir.parents[:3]] if p is not None]:
+            c += [base / f"Calibration-{vehicle}" / vehicle, base / f"Calibration-{vehicle}", base / vehicle]
+    return c
+
+
+def _vehicle_of(log_id: str) -> str | None:
+    parts = log_id.split("-")
+    return next((p for p in parts if len(p) >= 2 and p[0] == "V" and p[1:].isdigit()), None)
+
+
+# -------------------------------------------------------------------------------- loading
+
+
+def gnss_at(
+    t_ns: np.ndarray, fixes, cfg: FordAVConfig, gt_z: np.ndarray | None = None
+) -> tuple[np.ndarray, float | None]:
+    """GNSS prior [N x 3] (map frame, NED metres; NaN where no fix) at the times ``t_ns``.
+
+    Fixes with ``status < 0`` (no fix) are ignored; positions are interpolated linearly between
+    fixes at most ``max_gnss_gap_s`` apart. With ``cfg.origin_alt=None`` the origin height is the
+    median of ``alt + z_gt`` (the map's height datum is not published), returned as the second value.
+    """
+    out = np.full((len(t_ns), 3), np.nan)
+    good = (fixes.status >= 0) & np.isfinite(fixes.lat) & np.isfinite(fixes.lon) & np.isfinite(fixes.alt)
+    if good.sum() == 0:
+        return out, cfg.origin_alt
+    t = fixes.t_ns[good]
+    ned0 = geodetic_to_ned(fixes.lat[good], fixes.lon[good], fixes.alt[good], cfg.origin_lat, cfg.origin_lon, 0.0)
+    q = np.tile(np.array([1.0, 0, 0, 0]), (len(t), 1))
+    pos, _, ok = interpolate_poses(t_ns, t, ned0, q, max_gap=cfg.max_gnss_gap_s * 1e9)
+    h0 = cfg.origin_alt
+    if h0 is None:
+        if gt_z is not None and (ok & np.isfinite(gt_z)).any():
+            # down = -(h - h0) and down ~= z_gt  =>  h0 ~= h + z_gt = z_gt - down(h0=0)
+            h0 = float(np.median(gt_z[ok] - pos[ok, 2]))
+        else:
+            h0 = 0.0
+    pos[:, 2] += h0  # down(h0) = -(h - h0) = down(0) + h0
+    out[ok] = pos[ok]
+    return out, h0
+
+
+def load_log(
+    log_dir: str | Path,
+    cfg: FordAVConfig | None = None,
+    calib_dir: str | Path | None = None,
+    bag: str | Path | None = None,
+    name: str | None = None,
+) -> FordLog:
+    """Read a Ford AV log: rig, synchronized frames at ``cfg.spacing_m``, poses and GNSS priors."""
+    cfg = cfg or FordAVConfig()
+    log_dir = Path(log_dir)
+    if not log_dir.is_dir():
+        raise InputError("log folder not found", log_dir)
+    cameras = list(cfg.cameras)
+    bags = find_bags(log_dir, bag)
+    log_id = log_id_of(log_dir, bags)
+    if calib_dir is None:
+        calib_dir = calib.find_calibration_dir(calibration_candidates(log_dir, _vehicle_of(log_id)), cameras)
+    calib_dir = Path(calib_dir)
+    cam_from_rig, params = load_rig(calib_dir, cameras, cfg)
+
+    images: dict[str, dict[int, Path]] = {}
+    cams: dict[str, Camera] = {}
+    for cam in cameras:
+        _, images[cam] = list_images(log_dir, log_id, cam, cfg)
+        first = images[cam][min(images[cam])]
+        w, h = image_size(first)
+        cams[cam] = Camera(cam, "PINHOLE", w, h, params[cam])
+    frames_in = group_frames(images, cameras, cfg.sync_tol_us * 1000 // cfg.image_time_scale_ns)
+
+    # ground truth: map_from_body at each image time
+    series = [read_pose_topic(b, cfg.pose_topic, cfg.pose_clock) for b in bags]
+    t_pose = np.concatenate([s.t_ns for s in series])
+    order = np.argsort(t_pose, kind="stable")
+    t_pose = t_pose[order]
+    p_pose = np.concatenate([s.position for s in series])[order]
+    q_pose = np.concatenate([s.qvec for s in series])[order]
+    t_img = np.array([ts for ts, _ in frames_in], dtype=np.int64) * cfg.image_time_scale_ns
+    pos, quat, covered = interpolate_poses(t_img, t_pose, p_pose, q_pose, max_gap=cfg.max_pose_gap_s * 1e9)
+    if not covered.all():
+        bad = [frames_in[k] for k in np.flatnonzero(~covered)]
+        if not cfg.skip_uncovered:
+            ts, paths = bad[0]
+            raise InputError(
+                f"image time {ts} is outside the {cfg.pose_topic} poses "
+                f"({t_pose[0]}..{t_pose[-1]} ns, or in a gap > {cfg.max_pose_gap_s} s); "
+                f"{len(bad)} image(s) are; use --skip-uncovered to drop them",
+                paths[cameras[0]],
+            )
+        log.warning("%s: dropping %d frames without ground-truth pose coverage", log_dir, len(bad))
+    idx = np.flatnonzero(covered)
+    sel = idx[subsample_by_distance(pos[idx], cfg.spacing_m)]
+
+    gnss = np.full((len(sel), 3), np.nan)
+    h0 = None
+    n_fix = 0
+    if cfg.gps_topic:
+        fixes = [read_fix_topic(b, cfg.gps_topic, cfg.gps_clock) for b in bags]
+        from .rosbag_io import FixSeries
+
+        cat = FixSeries(*(np.concatenate([getattr(f, k) for f in fixes]) for k in ("t_ns", "lat", "lon", "alt", "status")))
+        o = np.argsort(cat.t_ns, kind="stable")
+        cat = FixSeries(cat.t_ns[o], cat.lat[o], cat.lon[o], cat.alt[o], cat.status[o])
+        n_fix = len(cat.t_ns)
+        gnss, h0 = gnss_at(t_img[sel], cat, cfg, gt_z=pos[sel, 2])
+
+    frames: list[Frame] = []
+    sources: dict[str, Path] = {}
+    for row, k in enumerate(sel):
+        ts, paths = frames_in[k]
+        map_from_body = Pose(quat[k], pos[k])
+        rel = {c: f"{c}/{ts}{cfg.image_ext}" for c in cameras}
+        for c in cameras:
+            sources[rel[c]] = paths[c]
+        g = gnss[row] if np.isfinite(gnss[row]).all() else None
+        frames.append(Frame(timestamp=ts, images=rel, rig_from_world=map_from_body.inverse(), gnss=g))
+    for f in frames:
+        f.cam_from_world = {c: cam_from_rig[c] * f.rig_from_world for c in cameras}
+    traverse = Traverse(
+        name=name or log_id, root=Path("."), cameras=cams, frames=frames, cam_from_rig=cam_from_rig, rig_id=RIG_ID
+    )
+    s = cumulative_distance(traverse.frame_positions())
+    info = {
+        "log_dir": str(log_dir),
+        "log_id": log_id,
+        "bags": [str(b) for b in bags],
+        "calibration": str(calib_dir),
+        "images_per_camera": {c: len(images[c]) for c in cameras},
+        "synchronized_frames": len(frames_in),
+        "covered_frames": int(covered.sum()),
+        "frames": len(frames),
+        "length_m": float(s[-1]) if len(s) else 0.0,
+        "gnss_fixes": n_fix,
+        "frames_with_gnss": int(sum(f.gnss is not None for f in frames)),
+        "origin_alt_m": h0,
+        "timestamp_unit": "microseconds",
+        "world_frame": "Ford map frame: north-east-down, origin at (origin_lat, origin_lon)",
+    }
+    return FordLog(traverse, sources, info)
+
+
+# -------------------------------------------------------------------------------- writing
+
+
+def _place_image(src: Path, dst: Path, mode: str) -> bool:
+    """Put one image at ``dst`` (atomically); False when it is already there."""
+    if dst.exists() and (mode == "symlink" or dst.stat().st_size == src.stat().st_size):
+        return False
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f".{dst.name}.tmp")
+    if tmp.exists() or tmp.is_symlink():
+        tmp.unlink()
+    if mode == "copy":
+        shutil.copyfile(src, tmp)
+    elif mode == "hardlink":
+        os.link(src, tmp)
+    elif mode == "symlink":
+        os.symlink(os.path.abspath(src), tmp)
+    else:
+        raise ValueError(f"copy_mode must be copy, hardlink or symlink, got {mode!r}")
+    os.replace(tmp, dst)
+    return True
+
+
+def write_kapture(flog: FordLog, out: str | Path, cfg: FordAVConfig | None = None, progress: bool = True) -> Path:
+    """Write a loaded log as a kapture dataset: images first (resumable), then the text files.
+
+    The kapture files are written to a temporary folder and moved into place, and the marker
+    ``fordav_import.json`` (config and statistics) is written last: a killed import leaves no
+    half-written file and resumes without re-copying images that are already there.
+    """
+    from ..kapture_io import write_traverse
+
+    cfg = cfg or FordAVConfig()
+    out = Path(out)
+    (out / "sensors" / "records_data").mkdir(parents=True, exist_ok=True)
+    marker = out / MARKER
+    if marker.exists():
+        marker.unlink()  # not complete until rewritten
+    items = sorted(flog.sources.items())
+    it = items
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(items, desc=f"images -> {out.name}", unit="img", leave=False, disable=None)
+    copied = 0
+    for rel, src in it:
+        copied += _place_image(src, out / "sensors" / "records_data" / rel, cfg.copy_mode)
+    tmp = out / ".kapture.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tr = replace(flog.traverse, root=out)
+    write_traverse(tr, tmp)
+    for f in sorted(tmp.rglob("*")):
+        if f.is_file():
+            dst = out / f.relative_to(tmp)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(f, dst)
+    shutil.rmtree(tmp)
+    write_json(marker, {"config": cfg.to_json(), **flog.info, "frames": len(tr.frames), "images_copied": copied})
+    return out
+
+
+def is_complete(out: str | Path, cfg: FordAVConfig, log_dir: str | Path | None = None) -> bool:
+    """True when ``out`` holds a finished import made with the same configuration (and log)."""
+    marker = Path(out) / MARKER
+    if not marker.exists():
+        return False
+    try:
+        info = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    same_log = log_dir is None or info.get("log_dir") == str(log_dir)
+    return info.get("config") == json.loads(json.dumps(cfg.to_json())) and same_log
+
+
+def import_log(
+    log_dir: str | Path,
+    out: str | Path,
+    cfg: FordAVConfig | None = None,
+    calib_dir: str | Path | None = None,
+    bag: str | Path | None = None,
+    force: bool = False,
+) -> Path:
+    """``placecam import fordav``: one Ford AV log -> one kapture traverse at ``out``."""
+    cfg = cfg or FordAVConfig()
+    if not force and is_complete(out, cfg, log_dir):
+        log.info("%s: already imported, skipping", out)
+        return Path(out)
+    flog = load_log(log_dir, cfg, calib_dir=calib_dir, bag=bag)
+    return write_kapture(flog, out, cfg)
+
+
+# ----------------------------------------------------------------------------- experiment
+
+
+def _concat(logs: list[FordLog], name: str) -> FordLog:
+    """One traverse from several logs of one vehicle (frames in timestamp order)."""
+    first = logs[0].traverse
+    for fl in logs[1:]:
+        t = fl.traverse
+        for c, cam in first.cameras.items():
+            o = t.cameras.get(c)
+            if o is None or (o.width, o.height) != (cam.width, cam.height) or not np.allclose(o.params, cam.params):
+                raise InputError(f"camera {c} differs between logs of one traverse", t.name)
+            if not np.allclose(t.cam_from_rig[c].matrix, first.cam_from_rig[c].matrix):
+                raise InputError(f"rig calibration of {c} differs between logs of one traverse", t.name)
+    frames = sorted((f for fl in logs for f in fl.traverse.frames), key=lambda f: f.timestamp)
+    ts = [f.timestamp for f in frames]
+    if len(set(ts)) != len(ts):
+        raise InputError(f"duplicate timestamps when joining the logs of {name}")
+    sources = {k: v for fl in logs for k, v in fl.sources.items()}
+    tr = replace(first, name=name, frames=frames)
+    return FordLog(tr, sources, {"logs": [fl.info for fl in logs]})
+
+
+def _restrict(flog: FordLog, traverse: Traverse) -> FordLog:
+    rels = {rel for f in traverse.frames for rel in f.images.values()}
+    return FordLog(traverse, {k: v for k, v in flog.sources.items() if k in rels}, flog.info)
+
+
+def slices_along(traverse: Traverse, slices: list[Slice], stamps: list[tuple[int, int]]) -> list[Slice]:
+    """Re-express slices given by (first, last) frame timestamps along ``traverse``."""
+    ts = np.array([f.timestamp for f in traverse.frames], dtype=np.int64)
+    s = cumulative_distance(traverse.frame_positions())
+    out = []
+    for sl, (a, b) in zip(slices, stamps, strict=True):
+        i, j = int(np.searchsorted(ts, a)), int(np.searchsorted(ts, b))
+        out.append(Slice(i, j, float(s[i]), float(s[j]), sl.log, sl.env))
+    return out
+
+
+def import_experiment(
+    root: str | Path,
+    out: str | Path,
+    logs: list[int] | None = None,
+    traverses: dict[str, tuple[str, str]] | None = None,
+    envs: dict[int, str] | None = None,
+    cfg: FordAVConfig | None = None,
+    slice_m: float = 1000.0,
+    max_gap_m: float = 10.0,
+    min_slice_m: float | None = None,
+    calib_root: str | Path | None = None,
+    logs_csv: str | Path | None = None,
+) -> dict:
+    """The paper's data: every log's traverses, cut to overlapping ~1 km slices and joined.
+
+    Reads ``root/<date>/<vehicle>/Log<n>/`` for each traverse (default: the paper's mapping,
+    training and query drives), keeps the stretches where all traverses overlap, cut into
+    slices along the training traverse, and writes ``out/<traverse>/`` kapture datasets plus
+    ``logs.csv`` (``log, env, s_start_m, s_end_m`` per slice, along the written training traverse).
+    """
+    from ..kapture_io import write_traverse  # noqa: F401  (import check before long work)
+
+    cfg = cfg or FordAVConfig()
+    root, out = Path(root), Path(out)
+    logs = list(logs or PAPER_ENVS)
+    traverses = dict(traverses or PAPER_TRAVERSES)
+    envs = {**PAPER_ENVS, **(envs or {})}
+    if "training" not in traverses:
+        raise ValueError("the traverses must include 'training' (slices are cut along it)")
+    per_trav: dict[str, list[FordLog]] = {k: [] for k in traverses}
+    all_slices: list[Slice] = []
+    stamps: list[tuple[int, int]] = []
+    summary: dict = {"logs": {}}
+    for n in logs:
+        loaded: dict[str, FordLog] = {}
+        for trav, (date, vehicle) in traverses.items():
+            log_dir = root / date / vehicle / f"Log{n}"
+            if not log_dir.is_dir():
+                raise InputError(f"log folder of the {trav} traverse (log {n}) not found", log_dir)
+            bags = find_bags(log_dir)
+            cands = calibration_candidates(log_dir, vehicle, Path(calib_root) if calib_root else root)
+            cdir = calib.find_calibration_dir(cands, list(cfg.cameras))
+            loaded[trav] = load_log(log_dir, cfg, calib_dir=cdir, name=f"{trav}-Log{n}")
+            log.info("log %d %s: %d frames, %.0f m", n, trav, loaded[trav].info["frames"], loaded[trav].info["length_m"])
+        trs = {k: v.traverse for k, v in loaded.items()}
+        sl = overlapping_slices(trs, "training", slice_m=slice_m, max_gap_m=max_gap_m, min_slice_m=min_slice_m)
+        for s in sl:
+            s.log, s.env = str(n), envs.get(n, "")
+        ref = trs["training"]
+        keep_ref = np.zeros(len(ref.frames), bool)
+        for s in sl:
+            keep_ref[s.frame_start : s.frame_end + 1] = True
+            stamps.append((ref.frames[s.frame_start].timestamp, ref.frames[s.frame_end].timestamp))
+        all_slices += sl
+        from scipy.spatial import cKDTree
+
+        kept_pos = ref.frame_positions()[keep_ref]
+        for trav, fl in loaded.items():
+            if trav == "training":
+                keep = keep_ref
+            elif len(kept_pos):
+                d, _ = cKDTree(kept_pos).query(fl.traverse.frame_positions())
+                keep = d <= max_gap_m
+            else:
+                keep = np.zeros(len(fl.traverse.frames), bool)
+            per_trav[trav].append(_restrict(fl, subset_traverse(fl.traverse, keep)))
+        summary["logs"][n] = {
+            "slices": len(sl),
+            "kept_m": float(sum(s.length_m for s in sl)),
+            **{t: {"frames": loaded[t].info["frames"], "length_m": loaded[t].info["length_m"]} for t in loaded},
+        }
+    if not all_slices:
+        raise InputError("no stretch where all traverses overlap; check the logs and --max-gap-m", root)
+    written = {}
+    for trav, fls in per_trav.items():
+        joined = _concat(fls, trav)
+        written[trav] = str(write_kapture(joined, out / trav, cfg))
+    training = _concat(per_trav["training"], "training").traverse
+    final = slices_along(training, all_slices, stamps)
+    logs_path = Path(logs_csv) if logs_csv else out / "logs.csv"
+    from ..fileio import write_table
+
+    write_table(logs_table(final), logs_path)
+    summary.update({"traverses": written, "logs_csv": str(logs_path), "slices": len(final)})
+    write_json(out / "fordav_experiment.json", {"config": cfg.to_json(), "slice_m": slice_m, "max_gap_m": max_gap_m, **summary})
+    return summary

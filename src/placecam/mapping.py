@@ -1,0 +1,321 @@
+"""Triangulated maps from known mapping poses: one COLMAP model per camera (the paper) or joint.
+
+For each model: pairs of mapping images chosen by pose (:mod:`placecam.pairs`), descriptor
+matching (:mod:`placecam.matching`), geometric verification against the known relative pose
+(Sampson distance to the epipolar line), then COLMAP's point triangulator
+(``pycolmap.triangulate_points``) with every pose held fixed, and a final filter by mean
+reprojection error and triangulation angle.
+
+Writes, per model ``out_dir/<name>/`` (``<name>`` = camera, or ``joint``)::
+
+    cameras.bin images.bin points3D.bin rigs.bin frames.bin   COLMAP model (opens in the GUI)
+    index.h5        fast lookup for localization: per image name, centre, optical axis,
+                    point3D id per keypoint (-1 = none); points3D ids and xyz
+and ``out_dir/stats.json``: mode, conf, and per model the number of images, pairs, points,
+mean track length, mean reprojection error and runtime.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import matching, pairs
+from .errors import InputError, StageError
+from .features import merge_conf, quiet_colmap, read_features
+from .fileio import write_json
+from .geometry import Pose
+
+log = logging.getLogger(__name__)
+
+JOINT = "joint"
+
+default_conf: dict = {
+    "pairs": dict(pairs.default_conf),
+    "matching": dict(matching.default_conf),
+    "verify_max_error_px": 4.0,  # Sampson distance to the known epipolar line
+    "min_verified_matches": 15,
+    "filter_max_reproj_error_px": 4.0,
+    "filter_min_tri_angle_deg": 1.5,
+    "min_track_length": 2,
+    "seed": 0,
+}
+
+
+def rigid3d(pose: Pose):
+    import pycolmap
+
+    q = pose.qvec
+    return pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([q[1], q[2], q[3], q[0]])), pose.tvec)
+
+
+def pose_from_rigid3d(r) -> Pose:
+    xyzw = np.asarray(r.rotation.quat, dtype=np.float64)
+    return Pose(xyzw[[3, 0, 1, 2]], np.asarray(r.translation, dtype=np.float64))
+
+
+def _merge_nested(default: dict, conf: dict | None) -> dict:
+    conf = dict(conf or {})
+    out = merge_conf({k: v for k, v in default.items()}, {k: v for k, v in conf.items()
+                                                          if not isinstance(default.get(k), dict)})
+    for k, v in default.items():
+        if isinstance(v, dict):
+            out[k] = merge_conf(v, conf.get(k))
+    return out
+
+
+def set_seeds(seed: int) -> None:
+    import pycolmap
+
+    pycolmap.set_random_seed(int(seed))
+
+
+def _collect_images(traverse, features_h5, cameras):
+    """Mapping images with a pose and features: list of dicts."""
+    import h5py
+
+    out, skipped = [], []
+    with h5py.File(features_h5, "r") as f:
+        for fr in traverse.frames:
+            for cam in sorted(fr.images):
+                if cam not in cameras:
+                    continue
+                name = fr.images[cam]
+                pose = fr.cam_from_world.get(cam)
+                if pose is None:
+                    skipped.append((name, "no mapping pose"))
+                    continue
+                try:
+                    feats = read_features(f, name)
+                except KeyError:
+                    skipped.append((name, "no features in " + str(features_h5)))
+                    continue
+                except StageError as exc:
+                    skipped.append((name, str(exc)))
+                    continue
+                out.append({"name": name, "camera": cam, "pose": pose, "feats": feats})
+    for name, why in skipped:
+        log.warning("mapping image %s skipped: %s", name, why)
+    return out, skipped
+
+
+def _match_pairs(images, cams, conf):
+    """Verified matches per pair: dict (i, j) -> [M x 2] keypoint indices."""
+    centers = np.array([im["pose"].center for im in images])
+    axes = np.array([im["pose"].R[2] for im in images])  # optical axis in world
+    pr = pairs.pairs_from_poses(centers, axes, conf["pairs"])
+    pcs = {c: cams[c].to_pycolmap() for c in cams}
+    desc = [matching.normalize_descriptors(im["feats"]["descriptors"]) for im in images]
+    xn = [pcs[im["camera"]].cam_from_img(im["feats"]["keypoints"].astype(np.float64))
+          if len(im["feats"]["keypoints"]) else np.zeros((0, 2)) for im in images]
+    out = {}
+    for i, j in pr:
+        m = matching.match_descriptors(desc[i], desc[j], conf["matching"], normalized=True)
+        if len(m) < conf["min_verified_matches"]:
+            continue
+        f = 0.5 * (_focal(cams[images[i]["camera"]]) + _focal(cams[images[j]["camera"]]))
+        ok = matching.verify_with_poses(xn[i][m[:, 0]], xn[j][m[:, 1]], images[i]["pose"],
+                                        images[j]["pose"], conf["verify_max_error_px"] / f)
+        if ok.sum() >= conf["min_verified_matches"]:
+            out[(int(i), int(j))] = m[ok]
+    return pr, out
+
+
+def _focal(cam) -> float:
+    p = cam.params
+    if cam.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+        return float(p[0])
+    return float(0.5 * (p[0] + p[1]))
+
+
+def _triangulate(images, cams, verified, model_dir: Path, conf) -> object:
+    import pycolmap
+
+    cam_ids = {c: k + 1 for k, c in enumerate(sorted({im["camera"] for im in images}))}
+    rec = pycolmap.Reconstruction()
+    for c, cid in cam_ids.items():
+        rec.add_camera_with_trivial_rig(cams[c].to_pycolmap(cid))
+    tmp = Path(tempfile.mkdtemp(prefix="placecam_map_"))
+    try:
+        db_path = tmp / "database.db"
+        db = pycolmap.Database.open(str(db_path))
+        for c, cid in cam_ids.items():
+            db.write_camera(cams[c].to_pycolmap(cid), use_camera_id=True)
+            rig = pycolmap.Rig(rig_id=cid)
+            rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid))
+            db.write_rig(rig, use_rig_id=True)
+        for k, im in enumerate(images):
+            iid = k + 1
+            cid = cam_ids[im["camera"]]
+            img = pycolmap.Image(name=im["name"], camera_id=cid, image_id=iid)
+            rec.add_image_with_trivial_frame(img, rigid3d(im["pose"]))
+            db.write_image(pycolmap.Image(name=im["name"], camera_id=cid, image_id=iid),
+                           use_image_id=True)
+            frame = pycolmap.Frame(frame_id=iid, rig_id=cid)
+            frame.add_data_id(pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid),
+                                              iid))
+            db.write_frame(frame, use_frame_id=True)
+            f = im["feats"]
+            kp = np.concatenate([f["keypoints"], f["scales"][:, None], f["orientations"][:, None]],
+                                1).astype(np.float32)
+            db.write_keypoints(iid, kp)
+        for (i, j), m in verified.items():
+            mm = m.astype(np.uint32)
+            db.write_matches(i + 1, j + 1, mm)
+            tvg = pycolmap.TwoViewGeometry()
+            tvg.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+            tvg.inlier_matches = mm
+            db.write_two_view_geometry(i + 1, j + 1, tvg)
+        db.close()
+        opts = pycolmap.IncrementalPipelineOptions()
+        opts.triangulation.random_seed = int(conf["seed"])
+        opts.triangulation.min_angle = float(conf["filter_min_tri_angle_deg"])
+        opts.mapper.filter_max_reproj_error = float(conf["filter_max_reproj_error_px"])
+        opts.mapper.filter_min_tri_angle = float(conf["filter_min_tri_angle_deg"])
+        opts.num_threads = 1
+        model_dir.mkdir(parents=True, exist_ok=True)
+        rec = pycolmap.triangulate_points(rec, str(db_path), str(tmp), str(model_dir),
+                                          clear_points=True, options=opts)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return rec
+
+
+def _filter_points(rec, max_err: float, min_angle_deg: float, min_track: int) -> int:
+    """Delete points with mean reprojection error above ``max_err`` px, a maximum triangulation
+    angle below ``min_angle_deg`` or a track shorter than ``min_track``. Returns #deleted."""
+    centers = {iid: im.projection_center() for iid, im in rec.images.items()}
+    rec.update_point_3d_errors()
+    bad = []
+    cos_min = np.cos(np.radians(min_angle_deg))
+    for pid, p in rec.points3D.items():
+        track = [el.image_id for el in p.track.elements]
+        if len(set(track)) < min_track or p.error > max_err:
+            bad.append(pid)
+            continue
+        rays = np.array([centers[i] for i in set(track)]) - p.xyz[None]
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        if (rays @ rays.T).min() > cos_min:
+            bad.append(pid)
+    for pid in bad:
+        rec.delete_point3D(pid)
+    return len(bad)
+
+
+def write_index(rec, path: Path) -> Path:
+    """The lookup table localization reads (see the module docstring)."""
+    import h5py
+
+    from .fileio import atomic_write
+
+    def write(tmp):
+        with h5py.File(tmp, "w") as f:
+            ids = np.array(sorted(rec.points3D), np.int64)
+            f.create_dataset("point3D_ids", data=ids)
+            f.create_dataset("points3D", data=np.array([rec.points3D[i].xyz for i in ids],
+                                                       np.float64).reshape(-1, 3))
+            g = f.create_group("images")
+            cams = {cid: c for cid, c in rec.cameras.items()}
+            for iid in sorted(rec.images):
+                im = rec.images[iid]
+                pose = pose_from_rigid3d(im.cam_from_world())
+                p2d = im.points2D
+                p3 = np.array([p.point3D_id if p.has_point3D() else -1 for p in p2d], np.int64)
+                h = g.create_group(im.name)
+                h.create_dataset("point3D_ids", data=p3)
+                h.attrs["center"] = pose.center
+                h.attrs["axis"] = pose.R[2]
+                h.attrs["qvec"] = pose.qvec
+                h.attrs["tvec"] = pose.tvec
+                h.attrs["camera_id"] = int(im.camera_id)
+                _ = cams
+    return atomic_write(path, write)
+
+
+def _stats(rec, n_pairs, n_verified, runtime, n_skipped) -> dict:
+    n = rec.num_points3D()
+    return {
+        "num_images": int(rec.num_reg_images()),
+        "num_images_skipped": int(n_skipped),
+        "num_pairs": int(n_pairs),
+        "num_verified_pairs": int(n_verified),
+        "num_points3D": int(n),
+        "mean_track_length": float(rec.compute_mean_track_length()) if n else 0.0,
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()) if n else 0.0,
+        "runtime_s": float(runtime),
+    }
+
+
+def build_model(traverse, features_h5, cameras: list[str], model_dir: Path, conf: dict) -> dict:
+    """One triangulated model of the images of ``cameras``; returns its stats."""
+    quiet_colmap()
+    set_seeds(conf["seed"])
+    t0 = time.perf_counter()
+    images, skipped = _collect_images(traverse, features_h5, set(cameras))
+    if len(images) < 2:
+        raise StageError(f"cameras {cameras}: {len(images)} usable mapping images (need >= 2)",
+                         features_h5)
+    pr, verified = _match_pairs(images, traverse.cameras, conf)
+    rec = _triangulate(images, traverse.cameras, verified, model_dir, conf)
+    _filter_points(rec, conf["filter_max_reproj_error_px"], conf["filter_min_tri_angle_deg"],
+                   conf["min_track_length"])
+    rec.write_binary(str(model_dir))
+    write_index(rec, model_dir / "index.h5")
+    st = _stats(rec, len(pr), len(verified), time.perf_counter() - t0, len(skipped))
+    if st["num_points3D"] == 0:
+        log.warning("%s: the map has no 3D points", model_dir)
+    return st
+
+
+def main(
+    mapping_dir: str | Path,
+    features_h5: str | Path,
+    out_dir: str | Path,
+    conf: dict | None = None,
+    joint: bool = False,
+    cameras: list[str] | None = None,
+) -> dict:
+    """Build the maps of a kapture mapping traverse with known poses.
+
+    Per camera (default): ``out_dir/<camera>/``; ``joint=True``: one model ``out_dir/joint/``.
+    Models already complete (stats.json lists them with the same conf) are not rebuilt.
+    Returns the stats dict written to ``out_dir/stats.json``:
+    ``{"mode", "conf", "maps": {name: {num_images, num_points3D, mean_track_length,
+    mean_reprojection_error_px, ...}}}``.
+    """
+    from .kapture_io import read_traverse
+
+    conf = _merge_nested(default_conf, conf)
+    mapping_dir, out_dir = Path(mapping_dir), Path(out_dir)
+    if not Path(features_h5).exists():
+        raise InputError("features file not found (run `placecam features` first)", features_h5)
+    tr = read_traverse(mapping_dir)
+    if not any(f.cam_from_world for f in tr.frames):
+        raise InputError("the mapping traverse has no poses (trajectories.txt)", mapping_dir)
+    cams = sorted(cameras) if cameras else tr.camera_names
+    unknown = sorted(set(cams) - set(tr.cameras))
+    if unknown:
+        raise InputError(f"unknown cameras {unknown}; the dataset has {tr.camera_names}",
+                         mapping_dir)
+    mode = JOINT if joint else "per_camera"
+    stats_path = out_dir / "stats.json"
+    stats = {"mode": mode, "conf": conf, "cameras": cams, "maps": {}}
+    if stats_path.exists():
+        old = json.loads(stats_path.read_text())
+        if old.get("mode") == mode and old.get("conf") == json.loads(json.dumps(conf)):
+            stats["maps"] = old.get("maps", {})
+    groups = {JOINT: cams} if joint else {c: [c] for c in cams}
+    for name, group in groups.items():
+        if name in stats["maps"] and (out_dir / name / "index.h5").exists():
+            continue
+        log.info("mapping %s", name)
+        stats["maps"][name] = build_model(tr, features_h5, group, out_dir / name, conf)
+        write_json(stats_path, stats)
+    write_json(stats_path, stats)
+    return stats

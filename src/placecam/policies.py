@@ -1,0 +1,262 @@
+"""Camera-selection policies, each a function of the query results table -> camera per frame.
+
+Every policy is evaluated on the same results table (all cameras localized, plus the ``gpnp``
+rows), so they differ only in which row they read per timestamp, and in how many cameras a
+vehicle would have to localize to follow them (their compute cost).
+
+- ``dynamic`` (the paper's): the training-learned camera of the frame's place (from the prior).
+- ``static``: per slice, the camera with the lowest expected cost over the training slice.
+- ``random``: a camera drawn per timestamp (seeded).
+- ``num3d``, ``inliers``, ``inlier_ratio``: per timestamp, the camera with the most matched 3D
+  points / PnP inliers / highest inlier ratio (query-time, no training; localizes all cameras).
+- ``gpnp``: the multi-camera generalized PnP estimate.
+- ``hybrid`` (the paper's future work): the dynamic camera, unless the training prior is weak
+  (the place fell back, is off-route, or its best expected cost is >= ``weak_cost``) or the
+  chosen camera's PnP has fewer than ``min_inliers`` inliers; then the remaining cameras are
+  localized too and the one with the most inliers is used.
+- ``oracle_frame``: the best camera in hindsight per timestamp (recalled at the tightest
+  tolerance, then smallest translation error): an upper bound of any single-camera policy.
+- ``oracle_place``: the best camera per place judged on the query itself (expected cost of the
+  query errors): the upper bound of place-specific selection.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .cost import CostConfig, expected_cost
+from .places import assign_places
+from .results import GPNP
+from .selection import Selection, error_matrix
+
+# Display names, as in the paper's Table I where the policy is the paper's.
+POLICY_NAMES = {
+    "random": "Random cam",
+    "static": "Static cam",
+    "num3d": "Num 3D pts cam select",
+    "inliers": "Inlier count cam select",
+    "inlier_ratio": "Inlier ratio cam select",
+    "gpnp": "Multi-cam GPNP",
+    "dynamic": "Dynamic cam (Ours)",
+    "hybrid": "Hybrid: dynamic + query-time fallback",
+    "oracle_place": "Oracle place (judged on the query)",
+    "oracle_frame": "Oracle frame (upper bound)",
+}
+DEFAULT_POLICIES = list(POLICY_NAMES)
+NO_CHOICE = -1
+
+
+@dataclass
+class PolicyConfig:
+    seed: int = 0
+    weak_cost: float = 1.0
+    min_inliers: int = 30
+    thresholds: list[tuple[float, float]] = field(
+        default_factory=lambda: [(0.25, 2.0), (0.5, 5.0), (5.0, 10.0)]
+    )
+
+
+@dataclass
+class QueryContext:
+    """Query results in matrix form [F frames x C cameras] plus the place of each frame."""
+
+    cameras: list[str]
+    timestamps: np.ndarray
+    t_err: np.ndarray
+    r_err: np.ndarray
+    stats: dict[str, np.ndarray]
+    available: np.ndarray
+    runtime: np.ndarray
+    gpnp_t_err: np.ndarray
+    gpnp_r_err: np.ndarray
+    gpnp_runtime: np.ndarray
+    has_gpnp: np.ndarray
+    place_idx: np.ndarray
+    selection: Selection
+    conf: PolicyConfig
+
+    @property
+    def n_available(self) -> np.ndarray:
+        return self.available.sum(axis=1)
+
+
+def build_context(
+    results: pd.DataFrame, frames: pd.DataFrame, selection: Selection,
+    conf: PolicyConfig | None = None, source: str = "<query>",
+) -> QueryContext:
+    """Matrices of the query results aligned with the frames table, and each frame's place."""
+    conf = conf or PolicyConfig()
+    frames = frames.sort_values("timestamp").reset_index(drop=True)
+    ts = frames["timestamp"].to_numpy()
+    cams = selection.cameras
+    t_err = error_matrix(results, ts, cams, source, "t_err_m")
+    r_err = error_matrix(results, ts, cams, source, "r_err_deg")
+    available = ~np.isnan(t_err)
+    stats = {c: np.nan_to_num(error_matrix(results, ts, cams, source, c), nan=-np.inf)
+             for c in ("num_matches_3d", "num_inliers", "inlier_ratio")}
+    runtime = np.nan_to_num(error_matrix(results, ts, cams, source, "runtime_s"), nan=0.0)
+    g = results[results["camera"] == GPNP].set_index("timestamp")
+    g = g[~g.index.duplicated()].reindex(ts)
+    has_gpnp = g["camera"].notna().to_numpy()
+    prior = frames[["prior_x", "prior_y", "prior_z"]].to_numpy(float)
+    place_idx, _, _ = assign_places(selection.places, prior, selection.config.places.max_offroute_m)
+    return QueryContext(
+        cameras=cams, timestamps=ts, t_err=t_err, r_err=r_err, stats=stats, available=available,
+        runtime=runtime,
+        gpnp_t_err=np.where(has_gpnp, g["t_err_m"].to_numpy(float), np.inf),
+        gpnp_r_err=np.where(has_gpnp, g["r_err_deg"].to_numpy(float), np.inf),
+        gpnp_runtime=np.nan_to_num(g["runtime_s"].to_numpy(float), nan=0.0),
+        has_gpnp=has_gpnp, place_idx=place_idx, selection=selection, conf=conf,
+    )
+
+
+@dataclass
+class Choice:
+    """A policy's decision per frame: camera index (C means gpnp, -1 none) and cameras localized."""
+
+    camera_idx: np.ndarray
+    n_localized: np.ndarray
+    triggered: np.ndarray | None = None  # hybrid: frames where the query-time fallback ran
+
+
+def _cam_index(ctx: QueryContext, names: np.ndarray) -> np.ndarray:
+    return pd.Index(ctx.cameras).get_indexer(names)
+
+
+def _static_names(ctx: QueryContext) -> np.ndarray:
+    sel = ctx.selection
+    slice_of_place = sel.table["slice_id"].to_numpy()
+    return np.array([
+        sel.static_by_slice[int(slice_of_place[p])] if p >= 0 else sel.global_static
+        for p in ctx.place_idx
+    ], dtype=object)
+
+
+def policy_dynamic(ctx: QueryContext) -> Choice:
+    chosen = ctx.selection.chosen
+    names = np.where(ctx.place_idx >= 0, chosen[np.maximum(ctx.place_idx, 0)], ctx.selection.global_static)
+    return Choice(_cam_index(ctx, names), np.ones(len(names), dtype=int))
+
+
+def policy_static(ctx: QueryContext) -> Choice:
+    names = _static_names(ctx)
+    return Choice(_cam_index(ctx, names), np.ones(len(names), dtype=int))
+
+
+def policy_random(ctx: QueryContext) -> Choice:
+    rng = np.random.default_rng(ctx.conf.seed)
+    u = rng.random(len(ctx.timestamps))
+    n = ctx.n_available
+    k = np.minimum((u * n).astype(int), np.maximum(n - 1, 0))
+    # k-th available camera of each frame
+    order = np.cumsum(ctx.available, axis=1) - 1
+    pick = np.where(ctx.available & (order == k[:, None]))
+    idx = np.full(len(n), NO_CHOICE)
+    idx[pick[0]] = pick[1]
+    return Choice(idx, np.ones(len(n), dtype=int))
+
+
+def _argmax_stat(ctx: QueryContext, stat: str) -> Choice:
+    v = np.where(ctx.available, ctx.stats[stat], -np.inf)
+    idx = np.argmax(v, axis=1)
+    idx = np.where(ctx.n_available > 0, idx, NO_CHOICE)
+    return Choice(idx, ctx.n_available.astype(int))
+
+
+def policy_num3d(ctx: QueryContext) -> Choice:
+    return _argmax_stat(ctx, "num_matches_3d")
+
+
+def policy_inliers(ctx: QueryContext) -> Choice:
+    return _argmax_stat(ctx, "num_inliers")
+
+
+def policy_inlier_ratio(ctx: QueryContext) -> Choice:
+    return _argmax_stat(ctx, "inlier_ratio")
+
+
+def policy_gpnp(ctx: QueryContext) -> Choice:
+    idx = np.where(ctx.has_gpnp, len(ctx.cameras), NO_CHOICE)
+    return Choice(idx, ctx.n_available.astype(int))
+
+
+def _first_level_recalled(ctx: QueryContext) -> np.ndarray:
+    """[F x C] index of the tightest threshold each camera meets (len(thresholds) if none)."""
+    L = len(ctx.conf.thresholds)
+    level = np.full(ctx.t_err.shape, L)
+    for j in reversed(range(L)):
+        t, r = ctx.conf.thresholds[j]
+        level = np.where((ctx.t_err <= t) & (ctx.r_err <= r), j, level)
+    return level
+
+
+def policy_oracle_frame(ctx: QueryContext) -> Choice:
+    level = np.where(ctx.available, _first_level_recalled(ctx), np.iinfo(np.int64).max // 2)
+    t = np.where(ctx.available, np.nan_to_num(ctx.t_err, nan=np.inf), np.inf)
+    key = level * 1e9 + np.minimum(t, 1e8)
+    idx = np.argmin(key, axis=1)
+    idx = np.where(ctx.n_available > 0, idx, NO_CHOICE)
+    return Choice(idx, ctx.n_available.astype(int))
+
+
+def policy_oracle_place(ctx: QueryContext) -> Choice:
+    P = ctx.selection.places.n
+    cost_conf: CostConfig = ctx.selection.config.cost
+    exact = CostConfig(p=cost_conf.p, x_max=cost_conf.x_max, bandwidth=cost_conf.bandwidth, method="exact")
+    order = np.argsort(ctx.place_idx, kind="stable")
+    pidx = ctx.place_idx[order]
+    lo = np.searchsorted(pidx, np.arange(P), side="left")
+    hi = np.searchsorted(pidx, np.arange(P), side="right")
+    from .selection import gather_windows
+
+    samples = gather_windows(ctx.t_err[order], lo, hi)
+    cost = expected_cost(samples, exact) if samples.shape[-1] else np.full((P, len(ctx.cameras)), np.nan)
+    best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1) if P else np.zeros(0, int)
+    fallback = _cam_index(ctx, _static_names(ctx))
+    idx = np.where(ctx.place_idx >= 0, best[np.maximum(ctx.place_idx, 0)] if P else fallback, fallback)
+    return Choice(idx, np.ones(len(idx), dtype=int))
+
+
+def policy_hybrid(ctx: QueryContext) -> Choice:
+    dyn = policy_dynamic(ctx).camera_idx
+    sel = ctx.selection.table
+    costs = sel[[f"cost_{c}" for c in ctx.cameras]].to_numpy(float)
+    p = np.maximum(ctx.place_idx, 0)
+    best_cost = np.where(ctx.place_idx >= 0, costs[p, np.maximum(dyn, 0)], np.inf)
+    fell_back = np.where(ctx.place_idx >= 0, sel["fallback"].to_numpy(bool)[p], True)
+    rows = np.arange(len(dyn))
+    inl = np.where(dyn >= 0, ctx.stats["num_inliers"][rows, np.maximum(dyn, 0)], -np.inf)
+    weak = fell_back | ~(best_cost < ctx.conf.weak_cost)
+    low = inl < ctx.conf.min_inliers
+    trig = (weak | low) & (ctx.n_available > 1)
+    qt = _argmax_stat(ctx, "num_inliers").camera_idx
+    idx = np.where(trig, qt, dyn)
+    n = np.where(trig, ctx.n_available, 1).astype(int)
+    return Choice(idx, n, trig)
+
+
+POLICIES: dict[str, Callable[[QueryContext], Choice]] = {
+    "random": policy_random,
+    "static": policy_static,
+    "num3d": policy_num3d,
+    "inliers": policy_inliers,
+    "inlier_ratio": policy_inlier_ratio,
+    "gpnp": policy_gpnp,
+    "dynamic": policy_dynamic,
+    "hybrid": policy_hybrid,
+    "oracle_place": policy_oracle_place,
+    "oracle_frame": policy_oracle_frame,
+}
+
+
+def run_policies(ctx: QueryContext, names: list[str] | None = None) -> dict[str, Choice]:
+    """Apply each named policy (default: all) to the query context."""
+    names = names or DEFAULT_POLICIES
+    unknown = [n for n in names if n not in POLICIES]
+    if unknown:
+        raise ValueError(f"unknown policies {unknown}; known: {list(POLICIES)}")
+    return {n: POLICIES[n](ctx) for n in names}

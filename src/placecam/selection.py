@@ -1,0 +1,242 @@
+"""Learn the place -> camera table from a training traverse (the paper's Section III-B).
+
+Per place and camera, the training translation errors are costed with the KDE expected cost;
+the camera with the lowest cost is chosen. A camera with fewer than ``min_samples`` samples at
+a place is not eligible there; a place with no eligible camera falls back to its slice's
+static camera (the camera with the lowest expected cost over the whole training slice), and
+the table records it. The selection (parquet + JSON) is all a vehicle needs at query time.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .cost import CostConfig, expected_cost
+from .errors import InputError
+from .fileio import write_json, write_table
+from .places import PlaceConfig, Places, Route, Segmentation, make_places, make_segmentation
+from .results import GPNP
+
+
+@dataclass
+class SelectionConfig:
+    places: PlaceConfig = field(default_factory=PlaceConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    min_samples: int = 5
+
+
+@dataclass
+class Selection:
+    """The learned selection: one row per place, plus slice-static and route-static cameras."""
+
+    cameras: list[str]
+    table: pd.DataFrame
+    places: Places
+    segmentation: Segmentation
+    static_by_slice: dict[int, str]
+    global_static: str
+    config: SelectionConfig
+
+    @property
+    def chosen(self) -> np.ndarray:
+        return self.table["chosen_camera"].to_numpy()
+
+    def to_json_dict(self) -> dict:
+        t = self.table
+        places = [
+            {
+                "place_id": int(r.place_id), "s_start_m": float(r.s_start_m), "s_end_m": float(r.s_end_m),
+                "centre_xyz": [float(r.centre_x), float(r.centre_y), float(r.centre_z)],
+                "slice_id": int(r.slice_id), "chosen_camera": str(r.chosen_camera),
+                "fallback": bool(r.fallback),
+                "cost": {c: _finite_or_none(getattr(r, f"cost_{c}")) for c in self.cameras},
+                "n_samples": {c: int(getattr(r, f"n_samples_{c}")) for c in self.cameras},
+            }
+            for r in t.itertuples(index=False)
+        ]
+        slices = self.segmentation.slices.assign(
+            static_camera=[self.static_by_slice[int(i)] for i in self.segmentation.slices["slice_id"]]
+        )
+        return {
+            "format": "placecam.selection/1",
+            "cameras": self.cameras,
+            "global_static_camera": self.global_static,
+            "max_offroute_m": self.config.places.max_offroute_m,
+            "config": asdict(self.config),
+            "slices": slices.to_dict(orient="records"),
+            "places": places,
+            "route_xyz": np.round(self.places.route.xyz, 4).tolist(),
+            "route_s": np.round(self.places.route.s, 4).tolist(),
+        }
+
+    def save(self, out_dir: str | Path) -> tuple[Path, Path]:
+        """Write ``selection.parquet`` and ``selection.json`` into ``out_dir`` (atomically)."""
+        out_dir = Path(out_dir)
+        pq = write_table(self.table, out_dir / "selection.parquet")
+        js = write_json(out_dir / "selection.json", self.to_json_dict())
+        return pq, js
+
+
+def _finite_or_none(v: float):
+    return float(v) if np.isfinite(v) else None
+
+
+def load_selection(path: str | Path) -> Selection:
+    """Load a selection from its ``selection.json``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "selection.json"
+    if not path.exists():
+        raise InputError("selection file not found", path)
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc}", path) from exc
+    for key in ("cameras", "places", "route_xyz", "slices", "global_static_camera"):
+        if key not in d:
+            raise InputError(f"missing key {key!r}: not a placecam selection", path)
+    cfg = d.get("config", {})
+    conf = SelectionConfig(
+        places=PlaceConfig(**cfg.get("places", {})),
+        cost=CostConfig(**cfg.get("cost", {})),
+        min_samples=cfg.get("min_samples", 5),
+    )
+    route = Route(np.array(d["route_xyz"]), np.array(d["route_s"]))
+    cams = list(d["cameras"])
+    rows = []
+    for p in d["places"]:
+        row = {"place_id": p["place_id"], "s_start_m": p["s_start_m"], "s_end_m": p["s_end_m"],
+               "centre_x": p["centre_xyz"][0], "centre_y": p["centre_xyz"][1],
+               "centre_z": p["centre_xyz"][2], "slice_id": p["slice_id"]}
+        for c in cams:
+            row[f"n_samples_{c}"] = p["n_samples"][c]
+        for c in cams:
+            v = p["cost"][c]
+            row[f"cost_{c}"] = np.nan if v is None else v
+        row["chosen_camera"] = p["chosen_camera"]
+        row["fallback"] = p["fallback"]
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    places = Places(route, table["s_start_m"].to_numpy(float), table["s_end_m"].to_numpy(float))
+    slices = pd.DataFrame(d["slices"])
+    seg = Segmentation(slices.drop(columns=["static_camera"]))
+    static = {int(r["slice_id"]): r["static_camera"] for r in d["slices"]}
+    return Selection(cams, table, places, seg, static, d["global_static_camera"], conf)
+
+
+def error_matrix(
+    results: pd.DataFrame, timestamps: np.ndarray, cameras: list[str], source: str = "<results>",
+    column: str = "t_err_m",
+) -> np.ndarray:
+    """[F x C] errors per frame and camera: inf for a failure, NaN where there is no row."""
+    r = results[results["camera"] != GPNP]
+    known = pd.Index(timestamps)
+    unknown = ~r["timestamp"].isin(known)
+    if unknown.any():
+        i = int(np.flatnonzero(unknown.to_numpy())[0])
+        raise InputError(
+            f"timestamp {r['timestamp'].iloc[i]} is not a frame of the dataset", source, f"row {r.index[i]}"
+        )
+    E = np.full((len(timestamps), len(cameras)), np.nan)
+    fi = known.get_indexer(r["timestamp"])
+    ci = pd.Index(cameras).get_indexer(r["camera"])
+    keep = ci >= 0
+    E[fi[keep], ci[keep]] = r[column].to_numpy(float)[keep]
+    return E
+
+
+def gather_windows(E: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Samples [W x C x S] of rows lo[w]..hi[w]-1 of E [F x C], NaN-padded to the longest window."""
+    n = hi - lo
+    S = int(n.max()) if len(n) else 0
+    k = np.arange(S)
+    idx = lo[:, None] + k[None, :]
+    valid = k[None, :] < n[:, None]
+    idx = np.where(valid, idx, 0)
+    out = E[idx]  # W x S x C
+    out[~valid] = np.nan
+    return np.transpose(out, (0, 2, 1))
+
+
+def _argmin_eligible(cost: np.ndarray, n: np.ndarray, min_samples: int) -> np.ndarray:
+    """Index of the cheapest eligible camera per row; -1 where none is eligible."""
+    c = np.where((n >= min_samples) & np.isfinite(cost), cost, np.inf)
+    best = np.argmin(c, axis=1)
+    best[~np.isfinite(c[np.arange(len(c)), best])] = -1
+    return best
+
+
+def build_selection(
+    train_results: pd.DataFrame,
+    train_frames: pd.DataFrame,
+    cameras: list[str] | None = None,
+    conf: SelectionConfig | None = None,
+    logs: pd.DataFrame | None = None,
+    source: str = "<training>",
+) -> Selection:
+    """Learn the per-place camera from training results and the training frames' poses."""
+    conf = conf or SelectionConfig()
+    if cameras is None:
+        cameras = sorted(set(train_results["camera"]) - {GPNP})
+    if not cameras:
+        raise InputError("the training results contain no single-camera rows", source)
+    frames = train_frames.sort_values("timestamp").reset_index(drop=True)
+    gt = frames[["x", "y", "z"]].to_numpy(float)
+    bad = ~np.isfinite(gt).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"training frame {frames['timestamp'].iloc[i]} has no ground-truth pose", source, f"row {i}"
+        )
+    route = Route(gt)
+    places = make_places(route, conf.places, source)
+    ts = frames["timestamp"].to_numpy()
+    E = error_matrix(train_results, ts, cameras, source)
+    s = route.s
+    lo, hi = places.members(s)
+    samples = gather_windows(E, lo, hi)
+    n = (~np.isnan(samples)).sum(axis=2)
+    cost = expected_cost(samples, conf.cost)
+
+    seg = make_segmentation(route.length_m, logs, conf.places.slice_m)
+    place_slice = seg.slice_of(places.centre_s)
+    place_slice = np.where(place_slice < 0, 0, place_slice)
+    # Static cameras: lowest expected cost over each whole training slice, and the whole route.
+    st = seg.slices["s_start_m"].to_numpy()
+    en = seg.slices["s_end_m"].to_numpy()
+    slo = np.searchsorted(s, st - 1e-9, side="left")
+    shi = np.searchsorted(s, en + 1e-9, side="right")
+    all_lo, all_hi = np.array([0]), np.array([len(s)])
+    win = gather_windows(E, np.concatenate([slo, all_lo]), np.concatenate([shi, all_hi]))
+    win_n = (~np.isnan(win)).sum(axis=2)
+    win_cost = expected_cost(win, conf.cost)
+    win_best = _argmin_eligible(win_cost, win_n, 1)
+    win_best = np.where(win_best < 0, 0, win_best)
+    global_static = cameras[int(win_best[-1])]
+    static_by_slice = {int(i): cameras[int(b)] for i, b in zip(seg.slices["slice_id"], win_best[:-1])}
+
+    best = _argmin_eligible(cost, n, conf.min_samples)
+    fallback = best < 0
+    chosen = np.array(
+        [cameras[b] if b >= 0 else static_by_slice[int(sl)] for b, sl in zip(best, place_slice)],
+        dtype=object,
+    )
+    centre = places.centre_xyz
+    table = pd.DataFrame({
+        "place_id": np.arange(places.n),
+        "s_start_m": places.s_start, "s_end_m": places.s_end,
+        "centre_x": centre[:, 0], "centre_y": centre[:, 1], "centre_z": centre[:, 2],
+        "slice_id": place_slice,
+    })
+    for j, c in enumerate(cameras):
+        table[f"n_samples_{c}"] = n[:, j]
+    for j, c in enumerate(cameras):
+        table[f"cost_{c}"] = cost[:, j]
+    table["chosen_camera"] = chosen
+    table["fallback"] = fallback
+    return Selection(list(cameras), table, places, seg, static_by_slice, global_static, conf)

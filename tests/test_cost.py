@@ -1,0 +1,83 @@
+"""The expected cost of the paper's Eqs. 1-3, checked against hand-computed values."""
+
+import numpy as np
+import pytest
+
+from placecam.cost import CostConfig, cost_fn, expected_cost, expected_cost_exact, expected_cost_mc
+
+
+def test_cost_function_is_capped_monomial():
+    x = np.array([0.0, 1.0, 2.0, 3.0, np.inf])
+    np.testing.assert_allclose(cost_fn(x, p=2, x_max=2), [0.0, 1.0, 4.0, 4.0, 4.0])
+
+
+def test_one_sample_at_one_metre_costs_one_plus_h_squared():
+    # E[(1 + hZ)^2] = 1 + h^2 = 1.01 for h = 0.1 (truncation at 2 m is 10 sigma away)
+    assert expected_cost_exact(np.array([[1.0]]), h=0.1, p=2, x_max=2)[0] == pytest.approx(1.01, abs=1e-9)
+
+
+def test_sample_at_zero_costs_h_squared():
+    # |hZ|^2 has mean h^2: the KDE is reflected at 0
+    assert expected_cost_exact(np.array([[0.0]]), h=0.1, p=2, x_max=2)[0] == pytest.approx(0.01, abs=1e-12)
+
+
+def test_p1_sample_at_zero_is_mean_of_half_normal():
+    # E|hZ| = h sqrt(2/pi)
+    v = expected_cost_exact(np.array([[0.0]]), h=0.1, p=1, x_max=2)[0]
+    assert v == pytest.approx(0.1 * np.sqrt(2 / np.pi), rel=1e-9)
+
+
+def test_all_failures_cost_x_max_to_the_p():
+    s = np.full((1, 5), np.inf)
+    assert expected_cost_exact(s, p=2, x_max=2)[0] == 4.0
+    m, se = expected_cost_mc(s, p=2, x_max=2, n=1000)
+    assert m[0] == 4.0 and se[0] == 0.0
+
+
+def test_far_sample_costs_the_ceiling():
+    assert expected_cost_exact(np.array([[10.0]]), h=0.1, p=3, x_max=2)[0] == pytest.approx(8.0)
+
+
+def test_padding_is_ignored_and_empty_rows_are_nan():
+    s = np.array([[1.0, np.nan, np.nan], [np.nan, np.nan, np.nan]])
+    e = expected_cost_exact(s)
+    assert e[0] == pytest.approx(1.01) and np.isnan(e[1])
+
+
+def test_mixture_is_mean_of_per_sample_costs():
+    s = np.array([[1.0, 0.0, np.inf]])
+    assert expected_cost_exact(s)[0] == pytest.approx((1.01 + 0.01 + 4.0) / 3)
+
+
+@pytest.mark.parametrize("p", [1, 2, 3])
+def test_monte_carlo_agrees_with_exact_within_three_standard_errors(p):
+    rng = np.random.default_rng(3)
+    s = np.abs(rng.normal(0.2, 0.6, (1, 4, 40)))  # one place x four cameras
+    s[s > 1.6] = np.inf
+    s[:, :, 35:] = np.nan
+    exact = expected_cost_exact(s, 0.1, p, 2.0)
+    mc, se = expected_cost_mc(s, 0.1, p, 2.0, n=10_000, rng=np.random.default_rng(0))
+    assert np.all(np.abs(mc - exact) <= 3 * se)
+    assert np.all(se < 0.05 * exact + 1e-3)
+
+
+def test_non_integer_p_quadrature_matches_monte_carlo():
+    s = np.array([[0.3, 0.8, 1.9, np.inf]])
+    exact = expected_cost_exact(s, 0.1, 2.5, 2.0)
+    mc, se = expected_cost_mc(s, 0.1, 2.5, 2.0, n=200_000, rng=np.random.default_rng(1))
+    assert abs(mc[0] - exact[0]) <= 3 * se[0]
+
+
+def test_monte_carlo_is_deterministic_for_a_seed_and_chunking_bounds_memory():
+    s = np.random.default_rng(0).exponential(0.3, (20, 4, 40))
+    a, _ = expected_cost_mc(s, n=5000, rng=np.random.default_rng(5), chunk_draws=10_000)
+    b, _ = expected_cost_mc(s, n=5000, rng=np.random.default_rng(5), chunk_draws=10_000)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_expected_cost_dispatches_on_method():
+    s = np.array([[1.0]])
+    assert expected_cost(s, CostConfig(method="exact"))[0] == pytest.approx(1.01)
+    assert expected_cost(s, CostConfig(method="mc", n_samples=50_000))[0] == pytest.approx(1.01, abs=0.01)
+    with pytest.raises(ValueError):
+        expected_cost(s, CostConfig(method="bogus"))

@@ -1,0 +1,67 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from placecam.errors import InputError
+from placecam.places import (
+    PlaceConfig,
+    Route,
+    assign_places,
+    make_places,
+    make_segmentation,
+    route_arclength,
+)
+
+
+def straight(n=201, spacing=1.0):
+    return np.stack([np.arange(n) * spacing, np.zeros(n), np.zeros(n)], axis=1)
+
+
+def test_arclength_of_a_polyline():
+    np.testing.assert_allclose(route_arclength([[0, 0, 0], [3, 4, 0], [3, 4, 2]]), [0, 5, 7])
+
+
+def test_places_are_40m_windows_every_10m():
+    pl = make_places(Route(straight(201)))  # 200 m
+    assert pl.n == 17  # starts 0, 10, ..., 160
+    assert pl.s_start[1] == 10.0 and pl.s_end[1] == 50.0
+    lo, hi = pl.members(Route(straight(201)).s)
+    assert (hi - lo)[0] == 41  # frames at 0..40 m inclusive
+
+
+def test_frame_mode_reproduces_40_images_stride_10():
+    r = Route(straight(100, spacing=1.3))
+    pl = make_places(r, PlaceConfig(mode="frames"))
+    assert pl.n == 7  # starts at frames 0, 10, ..., 60
+    lo, hi = pl.members(r.s)
+    assert list(hi - lo) == [40] * 7
+    assert pl.s_start[2] == pytest.approx(20 * 1.3)
+
+
+def test_short_training_traverse_is_an_error():
+    with pytest.raises(InputError, match="shorter than one place"):
+        make_places(Route(straight(30)), source="train.csv")
+
+
+def test_projection_onto_route():
+    r = Route(straight(101))
+    s, d = r.project(np.array([[10.4, 3.0, 0.0], [-5.0, 0.0, 0.0], [np.nan, 0, 0]]))
+    assert s[0] == pytest.approx(10.4) and d[0] == pytest.approx(3.0)
+    assert s[1] == 0.0 and d[1] == pytest.approx(5.0)
+    assert np.isnan(s[2])
+
+
+def test_assignment_to_nearest_place_centre_and_offroute():
+    pl = make_places(Route(straight(201)))  # centres 20, 30, ..., 180
+    idx, s, d = assign_places(pl, np.array([[24.0, 1.0, 0], [26.0, -1.0, 0], [100.0, 50.0, 0],
+                                            [np.nan, np.nan, np.nan], [199.0, 0, 0]]), 30.0)
+    assert list(idx) == [0, 1, -1, -1, 16]
+
+
+def test_segmentation_cuts_logs_into_about_1km_slices():
+    logs = pd.DataFrame({"log": ["a", "b"], "env": ["x", "y"], "s_start_m": [0.0, 2100.0],
+                         "s_end_m": [2100.0, 2600.0]})
+    seg = make_segmentation(2600.0, logs, 1000.0)
+    assert list(seg.slices["log"]) == ["a", "a", "b"]
+    np.testing.assert_allclose(seg.slices["s_end_m"], [1050.0, 2100.0, 2600.0])
+    assert list(seg.slice_of(np.array([0.0, 1049.0, 1051.0, 2599.0, 2700.0]))) == [0, 0, 1, 2, -1]
