@@ -68,10 +68,10 @@ def test_non_integer_p_quadrature_matches_monte_carlo():
     assert abs(mc[0] - exact[0]) <= 3 * se[0]
 
 
-def test_monte_carlo_is_deterministic_for_a_seed_and_chunking_bounds_memory():
+def test_monte_carlo_is_deterministic_for_a_seed_whatever_the_chunking():
     s = np.random.default_rng(0).exponential(0.3, (20, 4, 40))
     a, _ = expected_cost_mc(s, n=5000, rng=np.random.default_rng(5), chunk_draws=10_000)
-    b, _ = expected_cost_mc(s, n=5000, rng=np.random.default_rng(5), chunk_draws=10_000)
+    b, _ = expected_cost_mc(s, n=5000, rng=np.random.default_rng(5), chunk_draws=10_000_000)
     np.testing.assert_array_equal(a, b)
 
 
@@ -81,3 +81,12 @@ def test_expected_cost_dispatches_on_method():
     assert expected_cost(s, CostConfig(method="mc", n_samples=50_000))[0] == pytest.approx(1.01, abs=0.01)
     with pytest.raises(ValueError):
         expected_cost(s, CostConfig(method="bogus"))
+
+
+@pytest.mark.parametrize("p", [1, 2, 3])
+def test_fast_paths_equal_the_truncated_moment_formula(p):
+    from placecam.cost import _per_sample_cost_exact, _per_sample_cost_exact_full
+
+    mu = np.linspace(0.0, 3.5, 3501)
+    np.testing.assert_allclose(_per_sample_cost_exact(mu, 0.1, p, 2.0),
+                               _per_sample_cost_exact_full(mu, 0.1, p, 2.0), rtol=1e-12, atol=1e-14)

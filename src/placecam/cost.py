@@ -53,8 +53,18 @@ def _partial_moments(mu: np.ndarray, h: float, a: float, b: float, kmax: int) ->
     return moments
 
 
-def _per_sample_cost_exact(mu: np.ndarray, h: float, p: float, x_max: float) -> np.ndarray:
-    """E[c(|mu + h Z|)] for finite sample values mu (any shape)."""
+def _raw_moment(mu: np.ndarray, h: float, k: int) -> np.ndarray:
+    """E[Y^k] for Y ~ N(mu, h^2) (no truncation)."""
+    m0, m1 = np.ones_like(mu), mu
+    if k == 0:
+        return m0
+    for j in range(2, k + 1):
+        m0, m1 = m1, mu * m1 + (j - 1) * h * h * m0
+    return m1
+
+
+def _per_sample_cost_exact_full(mu: np.ndarray, h: float, p: float, x_max: float) -> np.ndarray:
+    """E[c(|mu + h Z|)] for finite sample values mu, with both folds and the ceiling."""
     m = x_max
     if float(p).is_integer():
         k = int(p)
@@ -78,15 +88,37 @@ def _per_sample_cost_exact(mu: np.ndarray, h: float, p: float, x_max: float) -> 
     return e_in + m**p * np.clip(1.0 - p_in, 0.0, 1.0)
 
 
+# Beyond this many bandwidths from a fold (0) or the ceiling (x_max) a kernel's mass on the
+# other side is below 1e-15, so the untruncated moment (or the ceiling) is exact to double precision.
+_TAIL_SIGMAS = 8.0
+
+
+def _per_sample_cost_exact(mu: np.ndarray, h: float, p: float, x_max: float) -> np.ndarray:
+    """E[c(|mu + h Z|)] for finite, non-negative sample values mu (1-D)."""
+    p, x_max = float(p), float(x_max)
+    out = np.full(mu.shape, x_max**p, dtype=np.float64)
+    far = mu >= x_max + _TAIL_SIGMAS * h
+    even = float(p).is_integer() and int(p) % 2 == 0
+    lo = -x_max if even else 0.0  # where |y|^p stops being the polynomial y^p
+    inner = (mu - _TAIL_SIGMAS * h > lo) & (mu + _TAIL_SIGMAS * h < x_max)
+    if float(p).is_integer() and inner.any():
+        out[inner] = _raw_moment(mu[inner], h, int(p))
+    rest = ~far & ~(inner & float(p).is_integer())
+    if rest.any():
+        out[rest] = _per_sample_cost_exact_full(mu[rest], h, p, x_max)
+    return out
+
+
 def expected_cost_exact(
     samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
-    chunk: int = 2_000_000,
+    chunk: int = 4_000_000,
 ) -> np.ndarray:
     """Exact E[c(X)] under the KDE of ``samples`` [..., S] (NaN = padding, inf = failure).
 
     The KDE is an equal mixture of N(x_i, h^2), so E[c] is the mean over samples of each
-    kernel's expected cost, computed in closed form (truncated-normal moments) for integer p
-    and by quadrature otherwise. Returns [...]; NaN where there is no sample.
+    kernel's expected cost: the normal's raw moment far from the fold and the ceiling,
+    truncated-normal moments near them (integer p), quadrature otherwise. Returns [...];
+    NaN where there is no sample.
     """
     x = np.asarray(samples, dtype=np.float64)
     shape = x.shape[:-1]
@@ -96,13 +128,10 @@ def expected_cost_exact(
     for i in range(0, len(flat), rows):
         blk = flat[i : i + rows]
         valid = ~np.isnan(blk)
-        fail = np.isposinf(blk)
-        fin = valid & ~fail
-        c = np.zeros_like(blk)
-        c[fail] = x_max**p
-        if fin.any():
-            c[fin] = _per_sample_cost_exact(blk[fin], h, p, x_max)
         n = valid.sum(axis=1)
+        # padding -> 0 (masked below); failures (inf) land in the "far" branch: x_max^p
+        c = _per_sample_cost_exact(np.where(valid, np.abs(blk), 0.0).ravel(), h, p, x_max)
+        c = np.where(valid, c.reshape(blk.shape), 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             out[i : i + rows] = np.where(n > 0, c.sum(axis=1) / n, np.nan)
     return out.reshape(shape)
@@ -110,13 +139,15 @@ def expected_cost_exact(
 
 def expected_cost_mc(
     samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
-    n: int = 10_000, rng: np.random.Generator | None = None, chunk_draws: int = 20_000_000,
+    n: int = 10_000, rng: np.random.Generator | None = None, chunk_draws: int = 200_000,
+    with_se: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Monte Carlo E[c(X)] (the paper's method): draw ``n`` points from the KDE and average.
 
     A KDE draw picks one sample uniformly and adds h * N(0, 1); a failure sample stays a
     failure. Returns (mean, standard error), each [...]; NaN where there is no sample.
-    Memory is bounded by ``chunk_draws`` values at a time. Deterministic for a seeded ``rng``.
+    Memory is bounded by ``chunk_draws`` values at a time. Deterministic for a seeded ``rng``,
+    whatever the chunking. ``with_se=False`` skips the standard error (returned as NaN).
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     x = np.asarray(samples, dtype=np.float64)
@@ -126,21 +157,33 @@ def expected_cost_mc(
     counts = valid.sum(axis=1)
     # Move valid samples to the front of each row so index k < count picks a real sample.
     order = np.argsort(~valid, axis=1, kind="stable")
-    packed = np.take_along_axis(flat, order, axis=1)
+    packed = np.take_along_axis(flat, order, axis=1).astype(np.float32)
     mean = np.full(len(flat), np.nan)
     se = np.full(len(flat), np.nan)
+    # Common random numbers: one set of N uniform and normal draws serves every place and
+    # camera. Each row is still an unbiased N-draw estimate from its own KDE, and cameras of a
+    # place are compared on the same draws, so their ranking is less noisy than with
+    # independent draws (a standard variance reduction for comparing alternatives).
+    u = rng.random(n, dtype=np.float32)
+    z = (h * rng.standard_normal(n, dtype=np.float32)).astype(np.float32)
     rows = max(1, chunk_draws // max(1, n))
-    todo = np.flatnonzero(counts > 0)
-    for i in range(0, len(todo), rows):
-        r = todo[i : i + rows]
-        k = (rng.random((len(r), n)) * counts[r, None]).astype(np.int64)
-        centres = np.take_along_axis(packed[r], k, axis=1)
-        draws = centres + h * rng.standard_normal((len(r), n))
-        c = np.minimum(np.abs(draws), x_max)
-        c **= p
-        # inf + noise is inf, already costed x_max^p by the min above
-        mean[r] = c.mean(axis=1)
-        se[r] = c.std(axis=1, ddof=1) / np.sqrt(n) if n > 1 else 0.0
+    x_max32 = np.float32(x_max)
+    # Rows with the same number of samples share the same draw indices: gather by columns.
+    for cnt in np.unique(counts[counts > 0]):
+        k = np.minimum((u * cnt).astype(np.int64), cnt - 1)
+        todo = np.flatnonzero(counts == cnt)
+        for i in range(0, len(todo), rows):
+            r = todo[i : i + rows]
+            draws = packed[r][:, k]
+            draws += z[None, :]
+            c = np.minimum(np.abs(draws, out=draws), x_max32, out=draws)  # inf (failure) -> x_max
+            if p == 2:
+                c *= c
+            elif p != 1:
+                c **= np.float32(p)
+            mean[r] = c.mean(axis=1, dtype=np.float64)
+            if with_se and n > 1:
+                se[r] = c.std(axis=1, ddof=1, dtype=np.float64) / np.sqrt(n)
     return mean.reshape(shape), se.reshape(shape)
 
 
@@ -151,6 +194,6 @@ def expected_cost(samples: np.ndarray, conf: CostConfig | None = None) -> np.nda
         return expected_cost_exact(samples, conf.bandwidth, conf.p, conf.x_max)
     if conf.method == "mc":
         mean, _ = expected_cost_mc(samples, conf.bandwidth, conf.p, conf.x_max, conf.n_samples,
-                                   np.random.default_rng(conf.seed))
+                                   np.random.default_rng(conf.seed), with_se=False)
         return mean
     raise ValueError(f"unknown cost method {conf.method!r} (use 'mc' or 'exact')")

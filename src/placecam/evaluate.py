@@ -109,12 +109,12 @@ def evaluate(
     seg = selection.segmentation.slices.set_index("slice_id")
     labels = [threshold_label(t, r) for t, r in conf.thresholds]
 
+    cam_names = np.array([*ctx.cameras, "gpnp", ""], dtype=object)
     parts = []
     for name, ch in choices.items():
         t, r, sec = _choice_errors(ctx, ch)
         flags = recall_flags(t, r, conf.thresholds)
-        C = len(ctx.cameras)
-        cam = np.array([("gpnp" if k == C else (ctx.cameras[k] if k >= 0 else "")) for k in ch.camera_idx])
+        cam = cam_names[ch.camera_idx]  # index -1 (no choice) picks the trailing ""
         df = pd.DataFrame({
             "policy": name, "timestamp": ctx.timestamps, "slice_id": slice_id, "on_route": on_route,
             "s_m": s, "place_id": ctx.place_idx, "camera": cam, "t_err_m": t, "r_err_deg": r,
@@ -124,11 +124,8 @@ def evaluate(
             df[f"recalled_{j}"] = flags[:, j]
         parts.append(df)
     per_frame = pd.concat(parts, ignore_index=True)
-    per_frame["log"] = np.where(
-        per_frame["slice_id"] >= 0,
-        seg["log"].reindex(per_frame["slice_id"].clip(lower=0)).to_numpy(),
-        "",
-    )
+    log_of_slice = np.array([*seg["log"].reindex(np.arange(len(seg))).to_numpy(), ""], dtype=object)
+    per_frame["log"] = log_of_slice[per_frame["slice_id"].to_numpy()]
     pf = per_frame[per_frame["on_route"]]
     rec_cols = [f"recalled_{j}" for j in range(len(labels))]
 

@@ -31,7 +31,7 @@ import pandas as pd
 from .cost import CostConfig, expected_cost
 from .places import assign_places
 from .results import GPNP
-from .selection import Selection, error_matrix
+from .selection import Selection, gather_windows, result_matrices
 
 # Display names, as in the paper's Table I where the policy is the paper's.
 POLICY_NAMES = {
@@ -93,12 +93,12 @@ def build_context(
     frames = frames.sort_values("timestamp").reset_index(drop=True)
     ts = frames["timestamp"].to_numpy()
     cams = selection.cameras
-    t_err = error_matrix(results, ts, cams, source, "t_err_m")
-    r_err = error_matrix(results, ts, cams, source, "r_err_deg")
+    stat_cols = ["num_matches_3d", "num_inliers", "inlier_ratio"]
+    M = result_matrices(results, ts, cams, ["t_err_m", "r_err_deg", "runtime_s", *stat_cols], source)
+    t_err, r_err = M["t_err_m"], M["r_err_deg"]
     available = ~np.isnan(t_err)
-    stats = {c: np.nan_to_num(error_matrix(results, ts, cams, source, c), nan=-np.inf)
-             for c in ("num_matches_3d", "num_inliers", "inlier_ratio")}
-    runtime = np.nan_to_num(error_matrix(results, ts, cams, source, "runtime_s"), nan=0.0)
+    stats = {c: np.nan_to_num(M[c], nan=-np.inf) for c in stat_cols}
+    runtime = np.nan_to_num(M["runtime_s"], nan=0.0)
     g = results[results["camera"] == GPNP].set_index("timestamp")
     g = g[~g.index.duplicated()].reindex(ts)
     has_gpnp = g["camera"].notna().to_numpy()
@@ -211,8 +211,6 @@ def policy_oracle_place(ctx: QueryContext) -> Choice:
     pidx = ctx.place_idx[order]
     lo = np.searchsorted(pidx, np.arange(P), side="left")
     hi = np.searchsorted(pidx, np.arange(P), side="right")
-    from .selection import gather_windows
-
     samples = gather_windows(ctx.t_err[order], lo, hi)
     cost = expected_cost(samples, exact) if samples.shape[-1] else np.full((P, len(ctx.cameras)), np.nan)
     best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1) if P else np.zeros(0, int)

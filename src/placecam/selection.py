@@ -129,25 +129,40 @@ def load_selection(path: str | Path) -> Selection:
     return Selection(cams, table, places, seg, static, d["global_static_camera"], conf)
 
 
+def result_matrices(
+    results: pd.DataFrame, timestamps: np.ndarray, cameras: list[str], columns: list[str],
+    source: str = "<results>",
+) -> dict[str, np.ndarray]:
+    """[F x C] matrices of result columns per frame and camera; NaN where there is no row.
+
+    Failures carry inf errors (the results schema). A row whose timestamp is not a frame of
+    the dataset is an error naming the file and the row.
+    """
+    single = (results["camera"] != GPNP).to_numpy()
+    r = results[single]
+    known = pd.Index(timestamps)
+    fi = known.get_indexer(r["timestamp"])
+    if (fi < 0).any():
+        i = int(np.flatnonzero(fi < 0)[0])
+        raise InputError(
+            f"timestamp {r['timestamp'].iloc[i]} is not a frame of the dataset", source, f"row {r.index[i]}"
+        )
+    ci = pd.Index(cameras).get_indexer(r["camera"])
+    keep = ci >= 0
+    out = {}
+    for col in columns:
+        M = np.full((len(timestamps), len(cameras)), np.nan)
+        M[fi[keep], ci[keep]] = r[col].to_numpy(float)[keep]
+        out[col] = M
+    return out
+
+
 def error_matrix(
     results: pd.DataFrame, timestamps: np.ndarray, cameras: list[str], source: str = "<results>",
     column: str = "t_err_m",
 ) -> np.ndarray:
     """[F x C] errors per frame and camera: inf for a failure, NaN where there is no row."""
-    r = results[results["camera"] != GPNP]
-    known = pd.Index(timestamps)
-    unknown = ~r["timestamp"].isin(known)
-    if unknown.any():
-        i = int(np.flatnonzero(unknown.to_numpy())[0])
-        raise InputError(
-            f"timestamp {r['timestamp'].iloc[i]} is not a frame of the dataset", source, f"row {r.index[i]}"
-        )
-    E = np.full((len(timestamps), len(cameras)), np.nan)
-    fi = known.get_indexer(r["timestamp"])
-    ci = pd.Index(cameras).get_indexer(r["camera"])
-    keep = ci >= 0
-    E[fi[keep], ci[keep]] = r[column].to_numpy(float)[keep]
-    return E
+    return result_matrices(results, timestamps, cameras, [column], source)[column]
 
 
 def gather_windows(E: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -211,14 +226,13 @@ def build_selection(
     en = seg.slices["s_end_m"].to_numpy()
     slo = np.searchsorted(s, st - 1e-9, side="left")
     shi = np.searchsorted(s, en + 1e-9, side="right")
-    all_lo, all_hi = np.array([0]), np.array([len(s)])
-    win = gather_windows(E, np.concatenate([slo, all_lo]), np.concatenate([shi, all_hi]))
-    win_n = (~np.isnan(win)).sum(axis=2)
-    win_cost = expected_cost(win, conf.cost)
-    win_best = _argmin_eligible(win_cost, win_n, 1)
+    win = gather_windows(E, slo, shi)
+    win_best = _argmin_eligible(expected_cost(win, conf.cost), (~np.isnan(win)).sum(axis=2), 1)
     win_best = np.where(win_best < 0, 0, win_best)
-    global_static = cameras[int(win_best[-1])]
-    static_by_slice = {int(i): cameras[int(b)] for i, b in zip(seg.slices["slice_id"], win_best[:-1])}
+    whole = E.T[None]  # the whole route as one window [1 x C x F]
+    g = _argmin_eligible(expected_cost(whole, conf.cost), (~np.isnan(whole)).sum(axis=2), 1)[0]
+    global_static = cameras[max(int(g), 0)]
+    static_by_slice = {int(i): cameras[int(b)] for i, b in zip(seg.slices["slice_id"], win_best)}
 
     best = _argmin_eligible(cost, n, conf.min_samples)
     fallback = best < 0
