@@ -1,0 +1,130 @@
+"""Experiment configuration: dataclasses with the paper's defaults, loadable from TOML."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from importlib import resources
+from pathlib import Path
+
+from .cost import CostConfig
+from .errors import InputError
+from .evaluate import EvalConfig
+from .places import PlaceConfig
+from .selection import SelectionConfig
+
+QUERY_TRAVERSES = ("query", "query_timegap")
+
+
+@dataclass
+class DataConfig:
+    """Where the traverses come from: the synthetic world, or the user's kapture datasets."""
+
+    source: str = "synth"  # "synth" or "kapture"
+    scenario: str = "demo"
+    seed: int = 0
+    length_m: float | None = None
+    size: list[int] | None = None
+    traverses: list[str] = field(default_factory=lambda: ["mapping", "training", "query", "query_timegap"])
+    gnss_sigma_m: float = 2.0
+    # kapture source: a folder per traverse, and an optional logs.csv
+    mapping: str | None = None
+    training: str | None = None
+    query: str | None = None
+    query_timegap: str | None = None
+    logs: str | None = None
+
+
+@dataclass
+class ExperimentConfig:
+    name: str = "placecam experiment"
+    seed: int = 0
+    workers: int = 2
+    frame: str = "rig"  # evaluation frame: "rig" (vehicle) or "camera"
+    ablation: bool = True
+    data: DataConfig = field(default_factory=DataConfig)
+    features: dict = field(default_factory=dict)
+    mapping: dict = field(default_factory=dict)
+    localize: dict = field(default_factory=dict)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    evaluate: EvalConfig = field(default_factory=EvalConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _build(cls, d: dict, where: str):
+    if not isinstance(d, dict):
+        raise InputError(f"[{where}] must be a table", None)
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(d) - set(known))
+    if unknown:
+        raise InputError(f"unknown keys {unknown} in [{where}]; known: {sorted(known)}")
+    kwargs = {}
+    for k, v in d.items():
+        sub = _SUBCONFIGS.get((cls, k))
+        kwargs[k] = _build(sub, v, f"{where}.{k}" if where else k) if sub else v
+    return cls(**kwargs)
+
+
+_SUBCONFIGS = {
+    (ExperimentConfig, "data"): DataConfig,
+    (ExperimentConfig, "selection"): SelectionConfig,
+    (ExperimentConfig, "evaluate"): EvalConfig,
+    (SelectionConfig, "places"): PlaceConfig,
+    (SelectionConfig, "cost"): CostConfig,
+}
+
+
+def config_from_dict(d: dict, source: str = "<config>") -> ExperimentConfig:
+    try:
+        conf = _build(ExperimentConfig, d, "")
+    except InputError as exc:
+        raise InputError(str(exc), source) from exc
+    except TypeError as exc:
+        raise InputError(f"bad configuration: {exc}", source) from exc
+    if conf.evaluate.thresholds:
+        conf.evaluate.thresholds = [tuple(t) for t in conf.evaluate.thresholds]
+    if conf.data.source not in ("synth", "kapture"):
+        raise InputError(f"data.source must be 'synth' or 'kapture', got {conf.data.source!r}", source)
+    if conf.data.source == "kapture":
+        for t in ("mapping", "training", "query"):
+            if not getattr(conf.data, t):
+                raise InputError(f"data.{t} (a kapture folder) is required with source = 'kapture'", source)
+    return conf
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read an experiment TOML; relative dataset paths are taken relative to the file."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("configuration file not found", path)
+    try:
+        d = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"not valid TOML: {exc}", path) from exc
+    conf = config_from_dict(d, str(path))
+    for t in ("mapping", "training", "query", "query_timegap", "logs"):
+        v = getattr(conf.data, t)
+        if v and not Path(v).is_absolute():
+            setattr(conf.data, t, str((path.parent / v).resolve()))
+    return conf
+
+
+def preset(name: str) -> ExperimentConfig:
+    """A packaged configuration: ``tiny``, ``demo`` or ``paper``."""
+    res = resources.files("placecam.configs").joinpath(f"{name}.toml")
+    if not res.is_file():
+        raise InputError(f"unknown preset {name!r} (tiny, demo, paper)")
+    return config_from_dict(tomllib.loads(res.read_text()), f"preset {name}")
+
+
+def as_plain(obj):
+    """Dataclasses -> dicts, tuples -> lists (for hashing and run.json)."""
+    if is_dataclass(obj):
+        return as_plain(asdict(obj))
+    if isinstance(obj, dict):
+        return {k: as_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [as_plain(v) for v in obj]
+    return obj

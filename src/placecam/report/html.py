@@ -1,0 +1,211 @@
+"""The self-contained HTML report: every table and figure of an experiment on one page.
+
+Figures are written as PNG files beside the report (``eval/*.png``) and embedded in the page
+as data URIs, so the page opens anywhere on its own.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..evaluate import Evaluation, summary_long
+from ..fileio import write_text
+from ..policies import POLICY_NAMES
+from ..selection import Selection
+from . import figures
+from .paper import failures_side_by_side, table1_side_by_side, table2_side_by_side
+
+CSS = """
+body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1200px;
+color:#222;line-height:1.45;padding:0 1em}
+h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;margin-top:2em;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;margin:.6em 0;font-size:.85em}
+th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}th{background:#f3f3f3}
+td:first-child,th:first-child{text-align:left}
+tr.ours td{font-weight:600}.best{background:#e6f2e6}.fail{color:#c00;font-weight:600}
+.note{color:#555;font-size:.9em}img{max-width:100%;border:1px solid #eee;margin:.4em 0}
+.kpi{display:inline-block;border:1px solid #ddd;border-radius:6px;padding:.5em 1em;margin:.3em;
+background:#fafafa}.kpi b{font-size:1.3em}
+"""
+
+
+def _img(path: Path | None, alt: str) -> str:
+    if path is None or not Path(path).exists():
+        return f'<p class="note">({html.escape(alt)}: not available)</p>'
+    data = base64.b64encode(Path(path).read_bytes()).decode()
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return "-" if not np.isfinite(v) else f"{v:.1f}"
+    return html.escape(str(v))
+
+
+def _table(df: pd.DataFrame, best_cols: list | None = None, index: bool = False) -> str:
+    d = df.reset_index() if index else df
+    best = {}
+    for c in best_cols or []:
+        vals = pd.to_numeric(d[c], errors="coerce")
+        if vals.notna().any():
+            best[c] = vals.max()
+    head = "".join(f"<th>{html.escape(' '.join(map(str, c)) if isinstance(c, tuple) else str(c))}</th>"
+                   for c in d.columns)
+    rows = []
+    for _, r in d.iterrows():
+        cells = []
+        for c in d.columns:
+            v = r[c]
+            cls = ' class="best"' if c in best and isinstance(v, (int, float, np.floating)) and np.isfinite(v) and np.isclose(v, best[c]) else ""
+            cells.append(f"<td{cls}>{_fmt(v)}</td>")
+        rows.append("<tr>" + "".join(cells) + "</tr>")
+    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+
+
+def _summary_table(ev: Evaluation) -> str:
+    s = ev.summary.copy()
+    s.index = [POLICY_NAMES.get(p, p) for p in s.index]
+    s.index.name = "Method"
+    cols = list(s.columns)
+    ranked = [POLICY_NAMES[p] for p in ev.summary.index if not p.startswith("oracle")]
+    head1 = "<th rowspan=2>Method</th>" + "".join(
+        f"<th colspan={sum(1 for c in cols if c[0] == lg)}>{html.escape(lg)}</th>"
+        for lg in dict.fromkeys(c[0] for c in cols))
+    head2 = "".join(f"<th>{html.escape(c[1])}</th>" for c in cols)
+    best = s.loc[ranked].max(axis=0)
+    rows = []
+    for name, r in s.iterrows():
+        cls = ' class="ours"' if name == POLICY_NAMES["dynamic"] else ""
+        cells = "".join(
+            f'<td{" class=best" if name in ranked and np.isfinite(v) and np.isclose(v, best[c]) else ""}>{_fmt(v)}</td>'
+            for c, v in r.items())
+        rows.append(f"<tr{cls}><td>{html.escape(name)}</td>{cells}</tr>")
+    return f"<table><tr>{head1}</tr><tr>{head2}</tr>{''.join(rows)}</table>"
+
+
+def _failures_table(ev: Evaluation) -> str:
+    f = ev.failures.copy()
+    f["Method"] = f["policy"].map(POLICY_NAMES)
+    f["cell"] = [f"{a}/{b} ({c:.1f} km)" for a, b, c in zip(f["failed_slices"], f["total_slices"], f["km_failed"])]
+    f["tol"] = [f"{t:g} m, recall < {100 * r:.0f} %" for t, r in zip(f["tolerance_m"], f["failure_recall"])]
+    p = f.pivot(index="Method", columns="tol", values="cell").reindex([POLICY_NAMES[x] for x in dict.fromkeys(f["policy"])])
+    return _table(p, index=True)
+
+
+def _kpis(ev: Evaluation) -> str:
+    f = ev.failures.set_index(["policy", "tolerance_m"])
+    out = []
+    for t in [x for x, _ in ev.conf.thresholds]:
+        try:
+            a = f.loc[("static", t)]
+            b = f.loc[("dynamic", t)]
+        except KeyError:
+            continue
+        out.append(f'<div class="kpi">failed slices at {t:g} m<br>static <b>{a.failed_slices}</b> &rarr; '
+                   f'dynamic <b>{b.failed_slices}</b> <span class="note">of {a.total_slices}'
+                   f' ({a.km_failed:.1f} &rarr; {b.km_failed:.1f} km)</span></div>')
+    return "".join(out)
+
+
+def build_report(
+    exp_dir: str | Path,
+    evaluations: dict[str, Evaluation],
+    selection: Selection,
+    query_datasets: dict | None = None,
+    ablation: pd.DataFrame | None = None,
+    map_stats: dict | None = None,
+    run_info: dict | None = None,
+    title: str = "placecam experiment",
+) -> Path:
+    """Write ``report.html`` and its figures (``eval/*.png``) into ``exp_dir``."""
+    exp = Path(exp_dir)
+    fig_dir = exp / "eval"
+    query_datasets = query_datasets or {}
+    parts = [f"<h1>{html.escape(title)}</h1>",
+             f'<p class="note">Generated {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by placecam. '
+             "Place-specific camera selection (Hausler et al., RA-L 2022): per 40 m place, the camera with "
+             "the lowest expected cost c(x) = min(x, x<sub>max</sub>)<sup>p</sup> of its training "
+             "translation errors under a Gaussian KDE.</p>"]
+    main_name = "query" if "query" in evaluations else next(iter(evaluations))
+    ev = evaluations[main_name]
+    parts.append(_kpis(ev))
+
+    parts.append(f"<h2>Table I: recall (%) per log, traverse <code>{main_name}</code></h2>")
+    parts.append(_summary_table(ev))
+    parts.append('<p class="note">Best non-oracle value per column shaded. Oracle rows are upper bounds '
+                 "chosen in hindsight, not deployable policies.</p>")
+    side = table1_side_by_side(ev)
+    if len(side):
+        parts.append("<h3>Beside the paper (Ford AV, Table I)</h3>")
+        parts.append(_table(side))
+        parts.append('<p class="note">Our logs are synthetic stand-ins matched to the paper\'s by '
+                     "environment type; the numbers are not expected to be equal, only comparable in shape.</p>")
+    parts.append("<h2>Failed slices</h2>")
+    parts.append(_failures_table(ev))
+    fs = failures_side_by_side(ev)
+    if len(fs):
+        parts.append("<h3>Beside the paper</h3>" + _table(fs))
+
+    for name, e in evaluations.items():
+        if name == main_name:
+            continue
+        parts.append(f"<h2>Table II: traverse <code>{html.escape(name)}</code></h2>")
+        parts.append(_summary_table(e))
+        t2 = table2_side_by_side(e)
+        if len(t2):
+            parts.append("<h3>Beside the paper (five-year gap, Table II)</h3>" + _table(t2))
+
+    parts.append("<h2>Recall per slice (Figures 3 and 4)</h2>")
+    for pol in ("static", "dynamic"):
+        if pol in set(ev.slices["policy"]):
+            p = figures.plot_slice_recall(ev, pol, fig_dir / f"slices_{pol}.png")
+            parts.append(_img(p, f"slices {pol}"))
+
+    sid = figures.pick_slice(ev)
+    parts.append(f"<h2>Camera per place in slice {sid} (Figure 5)</h2>")
+    parts.append(_img(figures.plot_place_choices(ev, selection, sid, fig_dir / "place_choices.png"),
+                      "place choices"))
+    if main_name in query_datasets:
+        parts.append("<h2>Where the dynamic camera differs from the static one (Figure 6)</h2>")
+        p = figures.plot_image_pairs(ev, selection, query_datasets[main_name], fig_dir / "image_pairs.png")
+        parts.append(_img(p, "image pairs"))
+    parts.append("<h2>Route map</h2>")
+    parts.append(_img(figures.plot_route_map(ev, selection, fig_dir / "route_map.png"), "route map"))
+
+    if ablation is not None and len(ablation):
+        parts.append("<h2>Ablation: cost exponent, bandwidth, ceiling (dynamic policy)</h2>")
+        parts.append(_table(ablation))
+    parts.append("<h2>Compute cost per policy</h2>")
+    comp = ev.compute[["name", "cameras_per_frame", "seconds_per_frame", "frames"]].copy()
+    comp["seconds_per_frame"] = comp["seconds_per_frame"].map(lambda v: f"{v:.3f}")
+    comp["cameras_per_frame"] = comp["cameras_per_frame"].map(lambda v: f"{v:.2f}")
+    parts.append(_table(comp))
+    parts.append('<p class="note">Seconds per frame add the localization runtimes of the cameras a policy '
+                 "must localize (all of them for query-time selection and GPnP).</p>")
+    sel_t = selection.table
+    parts.append("<h2>Selection</h2>")
+    counts = sel_t["chosen_camera"].value_counts().reindex(selection.cameras, fill_value=0)
+    parts.append(f"<p>{len(sel_t)} places; chosen: " + ", ".join(f"{c} {n}" for c, n in counts.items())
+                 + f"; {int(sel_t['fallback'].sum())} fell back to their slice's static camera.</p>")
+    if map_stats:
+        parts.append("<h2>Maps</h2>")
+        parts.append(_table(pd.DataFrame(map_stats).T, index=True))
+    if run_info:
+        stages = run_info.get("stages", {})
+        if stages:
+            parts.append("<h2>Run</h2>")
+            parts.append(_table(pd.DataFrame(
+                [{"stage": k, "seconds": v.get("seconds", np.nan), "skipped": v.get("skipped", False)}
+                 for k, v in stages.items()])))
+    body = "\n".join(parts)
+    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{CSS}</style></head><body>{body}</body></html>")
+    for name, e in evaluations.items():
+        summary_long(e)  # validates the summary is well-formed for every traverse
+    return write_text(exp / "report.html", page)
