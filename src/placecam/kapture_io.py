@@ -109,11 +109,13 @@ def read_traverse(path: str | Path, name: str | None = None) -> Traverse:
     )
 
 
-def write_traverse(traverse: Traverse, path: str | Path, utc_from_timestamp=None) -> None:
+def write_traverse(traverse: Traverse, path: str | Path, utc_from_timestamp=None,
+                   gnss_frame: str = "local_enu") -> None:
     """Write the traverse's sensors, rig, trajectories, camera and GNSS records as kapture.
 
     Images are not copied: they are expected under ``path/sensors/records_data`` already.
-    Rig poses are written when the traverse has a rig, else per-camera poses.
+    Rig poses are written when the traverse has a rig, else per-camera poses. ``gnss_frame``
+    names the metric frame of the GNSS x, y, z (the poses' frame) in sensors.txt.
     """
     import kapture
     from kapture.io.csv import kapture_to_dir
@@ -149,7 +151,7 @@ def write_traverse(traverse: Traverse, path: str | Path, utc_from_timestamp=None
                 float(f.gnss[0]), float(f.gnss[1]), float(f.gnss[2]), utc, 0.0
             )
     if has_gnss:
-        sensors[GNSS_SENSOR_ID] = kapture.create_sensor("gnss", ["local_enu"], name="gnss prior")
+        sensors[GNSS_SENSOR_ID] = kapture.create_sensor("gnss", [gnss_frame], name="gnss prior")
     kd = kapture.Kapture(
         sensors=sensors,
         rigs=rigs,

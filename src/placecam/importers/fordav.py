@@ -32,12 +32,12 @@ import numpy as np
 
 from ..dataset import Camera, Frame, Traverse
 from ..errors import InputError
-from ..fileio import write_json
+from ..fileio import write_json, write_table
 from ..geometry import Pose
 from . import fordav_calib as calib
 from .enu import geodetic_to_ned
-from .rosbag_io import read_fix_topic, read_pose_topic
-from .slices import Slice, logs_table, overlapping_slices, subset_traverse
+from .rosbag_io import concat_fixes, concat_poses, header_stamps, read_bag_cached
+from .slices import Slice, crop_to_slices, logs_table, overlapping_slices
 from .trajectory import cumulative_distance, interpolate_poses, subsample_by_distance
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,10 @@ log = logging.getLogger(__name__)
 MAP_ORIGIN_LAT = 42.294319
 MAP_ORIGIN_LON = -83.223275
 MARKER = "fordav_import.json"
+CACHE_DIR = ".fordav_cache"
+EXPERIMENT_MARKER = "fordav_experiment.json"
+# where a drive's log is under the dataset root: the download server's layout, or one folder per log
+LOG_DIR_PATTERNS = ("{date}/{vehicle}/Log{n}", "{date}-{vehicle}-Log{n}")
 RIG_ID = "rig"
 
 # The paper's experiment (Sec. IV-A): logs 1-5 and their environments; mapping 2017-08-04 V2,
@@ -81,7 +85,7 @@ class FordAVConfig:
     origin_alt: float | None = None  # None: align the GNSS height to the ground truth (median)
     sync_tol_us: int = 10_000
     max_pose_gap_s: float = 0.1
-    max_gnss_gap_s: float = 1.0
+    max_gnss_gap_s: float = 2.0
     skip_uncovered: bool = False
     copy_mode: str = "copy"  # copy | hardlink | symlink
 
@@ -253,8 +257,12 @@ def load_log(
     calib_dir: str | Path | None = None,
     bag: str | Path | None = None,
     name: str | None = None,
+    cache_dir: str | Path | None = None,
 ) -> FordLog:
-    """Read a Ford AV log: rig, synchronized frames at ``cfg.spacing_m``, poses and GNSS priors."""
+    """Read a Ford AV log: rig, synchronized frames at ``cfg.spacing_m``, poses and GNSS priors.
+
+    ``cache_dir`` keeps the topics read from the bag(s), so that a resumed import skips them.
+    """
     cfg = cfg or FordAVConfig()
     log_dir = Path(log_dir)
     if not log_dir.is_dir():
@@ -275,14 +283,16 @@ def load_log(
         w, h = image_size(first)
         cams[cam] = Camera(cam, "PINHOLE", w, h, params[cam])
     frames_in = group_frames(images, cameras, cfg.sync_tol_us * 1000 // cfg.image_time_scale_ns)
+    if not frames_in:
+        raise InputError(
+            f"no {cameras[0]} image has a synchronized image of every camera ({', '.join(cameras)}) "
+            f"within {cfg.sync_tol_us} us", log_dir
+        )
 
-    # ground truth: map_from_body at each image time
-    series = [read_pose_topic(b, cfg.pose_topic, cfg.pose_clock) for b in bags]
-    t_pose = np.concatenate([s.t_ns for s in series])
-    order = np.argsort(t_pose, kind="stable")
-    t_pose = t_pose[order]
-    p_pose = np.concatenate([s.position for s in series])[order]
-    q_pose = np.concatenate([s.qvec for s in series])[order]
+    # ground truth: map_from_body at each image time (one pass over each bag, cached)
+    read = [read_bag_cached(b, cfg.pose_topic, cfg.gps_topic, cfg.pose_clock, cfg.gps_clock, cache_dir) for b in bags]
+    poses = concat_poses([r[0] for r in read])
+    t_pose, p_pose, q_pose = poses.t_ns, poses.position, poses.qvec
     t_img = np.array([ts for ts, _ in frames_in], dtype=np.int64) * cfg.image_time_scale_ns
     pos, quat, covered = interpolate_poses(t_img, t_pose, p_pose, q_pose, max_gap=cfg.max_pose_gap_s * 1e9)
     if not covered.all():
@@ -303,14 +313,9 @@ def load_log(
     h0 = None
     n_fix = 0
     if cfg.gps_topic:
-        fixes = [read_fix_topic(b, cfg.gps_topic, cfg.gps_clock) for b in bags]
-        from .rosbag_io import FixSeries
-
-        cat = FixSeries(*(np.concatenate([getattr(f, k) for f in fixes]) for k in ("t_ns", "lat", "lon", "alt", "status")))
-        o = np.argsort(cat.t_ns, kind="stable")
-        cat = FixSeries(cat.t_ns[o], cat.lat[o], cat.lon[o], cat.alt[o], cat.status[o])
-        n_fix = len(cat.t_ns)
-        gnss, h0 = gnss_at(t_img[sel], cat, cfg, gt_z=pos[sel, 2])
+        fixes = concat_fixes([r[1] for r in read])
+        n_fix = len(fixes.t_ns)
+        gnss, h0 = gnss_at(t_img[sel], fixes, cfg, gt_z=pos[sel, 2])
 
     frames: list[Frame] = []
     sources: dict[str, Path] = {}
@@ -347,6 +352,48 @@ def load_log(
     return FordLog(traverse, sources, info)
 
 
+def clock_report(
+    log_dir: str | Path,
+    cfg: FordAVConfig | None = None,
+    image_topic: str = "/image_front_left",
+    camera: str = "FL",
+    limit: int = 200,
+    bag: str | Path | None = None,
+) -> dict:
+    """Which clock the image names follow: compare them with the bag's ``image_topic`` messages.
+
+    For the first ``limit`` messages, the offset (us) from each message's header stamp and from
+    its record time to the nearest image name of ``camera``. Names equal to the header stamps
+    mean ``--clock header`` is right for the poses (if the pose stamps use the same clock);
+    names equal to the record times mean ``--clock bag``.
+    """
+    cfg = cfg or FordAVConfig()
+    log_dir = Path(log_dir)
+    bags = find_bags(log_dir, bag)
+    _, images = list_images(log_dir, log_id_of(log_dir, bags), camera, cfg)
+    names = np.array(sorted(images), dtype=np.int64) * cfg.image_time_scale_ns
+    hdr, rec = header_stamps(bags[0], image_topic, limit)
+    if len(hdr) == 0:
+        raise InputError(f"topic {image_topic!r} has no messages", bags[0])
+
+    def offsets(t):
+        j = np.clip(np.searchsorted(names, t), 1, len(names) - 1)
+        cand = np.stack([names[j - 1], names[j]], axis=1)
+        d = cand - t[:, None]
+        return d[np.arange(len(t)), np.argmin(np.abs(d), axis=1)] / 1000.0
+
+    out = {"messages": int(len(hdr))}
+    for key, t in (("header", hdr), ("bag", rec)):
+        d = offsets(t)
+        out[key] = {
+            "median_offset_us": float(np.median(d)),
+            "max_abs_offset_us": float(np.max(np.abs(d))),
+            "exact_fraction": float(np.mean(np.abs(d) < 1.0)),
+        }
+    out["suggested_clock"] = min(("header", "bag"), key=lambda k: abs(out[k]["median_offset_us"]))
+    return out
+
+
 # -------------------------------------------------------------------------------- writing
 
 
@@ -370,7 +417,9 @@ def _place_image(src: Path, dst: Path, mode: str) -> bool:
     return True
 
 
-def write_kapture(flog: FordLog, out: str | Path, cfg: FordAVConfig | None = None, progress: bool = True) -> Path:
+def write_kapture(
+    flog: FordLog, out: str | Path, cfg: FordAVConfig | None = None, progress: bool = True, request: dict | None = None
+) -> Path:
     """Write a loaded log as a kapture dataset: images first (resumable), then the text files.
 
     The kapture files are written to a temporary folder and moved into place, and the marker
@@ -398,19 +447,29 @@ def write_kapture(flog: FordLog, out: str | Path, cfg: FordAVConfig | None = Non
     if tmp.exists():
         shutil.rmtree(tmp)
     tr = replace(flog.traverse, root=out)
-    write_traverse(tr, tmp)
+    write_traverse(tr, tmp, gnss_frame="local_ned")  # Ford's map frame is north-east-down
     for f in sorted(tmp.rglob("*")):
         if f.is_file():
             dst = out / f.relative_to(tmp)
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.replace(f, dst)
     shutil.rmtree(tmp)
-    write_json(marker, {"config": cfg.to_json(), **flog.info, "frames": len(tr.frames), "images_copied": copied})
+    write_json(marker, {"request": request, "config": cfg.to_json(), **flog.info, "frames": len(tr.frames),
+                        "images_copied": copied})
     return out
 
 
-def is_complete(out: str | Path, cfg: FordAVConfig, log_dir: str | Path | None = None) -> bool:
-    """True when ``out`` holds a finished import made with the same configuration (and log)."""
+def _request(cfg: FordAVConfig, log_dir, calib_dir, bag) -> dict:
+    """What an import was asked to do (compared to skip a finished one)."""
+    def norm(p):
+        return None if p is None else str(Path(p).resolve())
+
+    return json.loads(json.dumps({"config": cfg.to_json(), "log_dir": norm(log_dir), "calib": norm(calib_dir),
+                                  "bag": norm(bag)}))
+
+
+def is_complete(out: str | Path, request: dict) -> bool:
+    """True when ``out`` holds a finished import made for the same request."""
     marker = Path(out) / MARKER
     if not marker.exists():
         return False
@@ -418,8 +477,7 @@ def is_complete(out: str | Path, cfg: FordAVConfig, log_dir: str | Path | None =
         info = json.loads(marker.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    same_log = log_dir is None or info.get("log_dir") == str(log_dir)
-    return info.get("config") == json.loads(json.dumps(cfg.to_json())) and same_log
+    return info.get("request") == request
 
 
 def import_log(
@@ -432,11 +490,12 @@ def import_log(
 ) -> Path:
     """``placecam import fordav``: one Ford AV log -> one kapture traverse at ``out``."""
     cfg = cfg or FordAVConfig()
-    if not force and is_complete(out, cfg, log_dir):
+    request = _request(cfg, log_dir, calib_dir, bag)
+    if not force and is_complete(out, request):
         log.info("%s: already imported, skipping", out)
         return Path(out)
-    flog = load_log(log_dir, cfg, calib_dir=calib_dir, bag=bag)
-    return write_kapture(flog, out, cfg)
+    flog = load_log(log_dir, cfg, calib_dir=calib_dir, bag=bag, cache_dir=Path(out) / CACHE_DIR)
+    return write_kapture(flog, out, cfg, request=request)
 
 
 # ----------------------------------------------------------------------------- experiment
@@ -490,16 +549,21 @@ def import_experiment(
     min_slice_m: float | None = None,
     calib_root: str | Path | None = None,
     logs_csv: str | Path | None = None,
+    slice_on: tuple[str, ...] = ("mapping", "training", "query"),
+    force: bool = False,
 ) -> dict:
     """The paper's data: every log's traverses, cut to overlapping ~1 km slices and joined.
 
-    Reads ``root/<date>/<vehicle>/Log<n>/`` for each traverse (default: the paper's mapping,
+    Reads ``root/<date>/<vehicle>/Log<n>/`` (or ``root/<date>-<vehicle>-Log<n>/``) for each traverse (default: the paper's mapping,
     training and query drives), keeps the stretches where all traverses overlap, cut into
     slices along the training traverse, and writes ``out/<traverse>/`` kapture datasets plus
     ``logs.csv`` (``log, env, s_start_m, s_end_m`` per slice, along the written training traverse).
-    """
-    from ..kapture_io import write_traverse  # noqa: F401  (import check before long work)
 
+    Only the traverses named in ``slice_on`` decide where slices are; any other (e.g. a second
+    query drive such as the 2022 one, which the paper uses on a part of log 1 only) is cropped to
+    the slices and may be missing for some logs. A finished import with the same request is
+    skipped unless ``force``; an interrupted one resumes (bags are cached, images not re-copied).
+    """
     cfg = cfg or FordAVConfig()
     root, out = Path(root), Path(out)
     logs = list(logs or PAPER_ENVS)
@@ -507,6 +571,22 @@ def import_experiment(
     envs = {**PAPER_ENVS, **(envs or {})}
     if "training" not in traverses:
         raise ValueError("the traverses must include 'training' (slices are cut along it)")
+    request = json.loads(json.dumps({
+        "config": cfg.to_json(), "root": str(root), "logs": logs, "traverses": traverses, "envs": envs,
+        "slice_m": slice_m, "max_gap_m": max_gap_m, "min_slice_m": min_slice_m, "slice_on": list(slice_on),
+        "calib_root": str(calib_root) if calib_root else None,
+    }))
+    done = out / EXPERIMENT_MARKER
+    if not force and done.is_file():
+        try:
+            prev = json.loads(done.read_text(encoding="utf-8"))
+        except ValueError:
+            prev = {}
+        if prev.get("request") == request:
+            log.info("%s: already imported, skipping", out)
+            return prev["summary"]
+    if done.exists():
+        done.unlink()
     per_trav: dict[str, list[FordLog]] = {k: [] for k in traverses}
     all_slices: list[Slice] = []
     stamps: list[tuple[int, int]] = []
@@ -514,36 +594,28 @@ def import_experiment(
     for n in logs:
         loaded: dict[str, FordLog] = {}
         for trav, (date, vehicle) in traverses.items():
-            log_dir = root / date / vehicle / f"Log{n}"
+            cands = [root / pat.format(date=date, vehicle=vehicle, n=n) for pat in LOG_DIR_PATTERNS]
+            log_dir = next((c for c in cands if c.is_dir()), cands[0])
             if not log_dir.is_dir():
+                if trav not in slice_on:
+                    log.warning("log %d has no %s drive (%s); skipped", n, trav, log_dir)
+                    continue
                 raise InputError(f"log folder of the {trav} traverse (log {n}) not found", log_dir)
-            bags = find_bags(log_dir)
             cands = calibration_candidates(log_dir, vehicle, Path(calib_root) if calib_root else root)
             cdir = calib.find_calibration_dir(cands, list(cfg.cameras))
-            loaded[trav] = load_log(log_dir, cfg, calib_dir=cdir, name=f"{trav}-Log{n}")
+            loaded[trav] = load_log(log_dir, cfg, calib_dir=cdir, name=f"{trav}-Log{n}", cache_dir=out / CACHE_DIR)
             log.info("log %d %s: %d frames, %.0f m", n, trav, loaded[trav].info["frames"], loaded[trav].info["length_m"])
         trs = {k: v.traverse for k, v in loaded.items()}
-        sl = overlapping_slices(trs, "training", slice_m=slice_m, max_gap_m=max_gap_m, min_slice_m=min_slice_m)
+        sl = overlapping_slices({k: t for k, t in trs.items() if k in slice_on}, "training", slice_m=slice_m, max_gap_m=max_gap_m, min_slice_m=min_slice_m)
         for s in sl:
             s.log, s.env = str(n), envs.get(n, "")
         ref = trs["training"]
-        keep_ref = np.zeros(len(ref.frames), bool)
         for s in sl:
-            keep_ref[s.frame_start : s.frame_end + 1] = True
             stamps.append((ref.frames[s.frame_start].timestamp, ref.frames[s.frame_end].timestamp))
         all_slices += sl
-        from scipy.spatial import cKDTree
-
-        kept_pos = ref.frame_positions()[keep_ref]
+        cropped, _ = crop_to_slices(trs, sl, "training", max_gap_m=max_gap_m)
         for trav, fl in loaded.items():
-            if trav == "training":
-                keep = keep_ref
-            elif len(kept_pos):
-                d, _ = cKDTree(kept_pos).query(fl.traverse.frame_positions())
-                keep = d <= max_gap_m
-            else:
-                keep = np.zeros(len(fl.traverse.frames), bool)
-            per_trav[trav].append(_restrict(fl, subset_traverse(fl.traverse, keep)))
+            per_trav[trav].append(_restrict(fl, cropped[trav]))
         summary["logs"][n] = {
             "slices": len(sl),
             "kept_m": float(sum(s.length_m for s in sl)),
@@ -553,14 +625,16 @@ def import_experiment(
         raise InputError("no stretch where all traverses overlap; check the logs and --max-gap-m", root)
     written = {}
     for trav, fls in per_trav.items():
+        if not fls:
+            log.warning("no log has a %s drive; nothing written for it", trav)
+            continue
         joined = _concat(fls, trav)
         written[trav] = str(write_kapture(joined, out / trav, cfg))
     training = _concat(per_trav["training"], "training").traverse
     final = slices_along(training, all_slices, stamps)
     logs_path = Path(logs_csv) if logs_csv else out / "logs.csv"
-    from ..fileio import write_table
-
     write_table(logs_table(final), logs_path)
     summary.update({"traverses": written, "logs_csv": str(logs_path), "slices": len(final)})
-    write_json(out / "fordav_experiment.json", {"config": cfg.to_json(), "slice_m": slice_m, "max_gap_m": max_gap_m, **summary})
+    summary = json.loads(json.dumps(summary))
+    write_json(done, {"request": request, "summary": summary})
     return summary

@@ -74,8 +74,9 @@ def overlapping_slices(
 ) -> list[Slice]:
     """Slices of ``traverses[reference]`` where all traverses overlap (see the module doc).
 
-    A covered run of length L becomes ``max(1, round(L / slice_m))`` equal slices; runs shorter
-    than ``min_slice_m`` (default ``slice_m / 2``) are dropped. ``s_*`` are along the reference
+    A covered run of length L becomes ``max(1, round(L / slice_m))`` equal, contiguous slices
+    (each ends at the frame where the next starts); runs shorter than ``min_slice_m`` (default
+    ``slice_m / 2``) are dropped. ``s_*`` are along the reference
     traverse as given (before cropping).
     """
     if reference not in traverses:
@@ -102,11 +103,9 @@ def overlapping_slices(
             m = max(1, int(round(length / slice_m)))
             bounds = s[k] + length * np.arange(m + 1) / m
             for b in range(m):
+                # consecutive slices of a run share their boundary frame: no gap between them
                 lo = k + int(np.searchsorted(s[k : j + 1], bounds[b], side="left"))
-                if b == m - 1:
-                    hi = j
-                else:
-                    hi = k + int(np.searchsorted(s[k : j + 1], bounds[b + 1], side="left")) - 1
+                hi = j if b == m - 1 else k + int(np.searchsorted(s[k : j + 1], bounds[b + 1], side="left"))
                 if hi > lo:
                     out.append(Slice(lo, hi, float(s[lo]), float(s[hi])))
         k = j + 1

@@ -64,10 +64,11 @@ def cumulative_distance(positions: np.ndarray) -> np.ndarray:
 
 
 def subsample_by_distance(positions: np.ndarray, spacing_m: float) -> np.ndarray:
-    """Indices of samples roughly ``spacing_m`` apart along the path (the first one included).
+    """Indices of the samples nearest to arc lengths 0, d, 2d, ... (``d = spacing_m``).
 
-    A sample is taken as soon as the distance travelled since the last taken one reaches the
-    spacing, so a stopped vehicle adds no samples. ``spacing_m <= 0`` keeps every sample.
+    Sorted and unique, the first sample included; a stopped vehicle adds no samples (of equal
+    arc lengths the first is taken), and the mean spacing is ``d`` whatever the image rate, as
+    long as images are denser than ``d``. ``spacing_m <= 0`` keeps every sample.
     """
     n = len(positions)
     if n == 0:
@@ -75,11 +76,12 @@ def subsample_by_distance(positions: np.ndarray, spacing_m: float) -> np.ndarray
     if spacing_m <= 0:
         return np.arange(n)
     s = cumulative_distance(positions)
-    keep = [0]
-    last = s[0]
-    for k in range(1, n):
-        if s[k] - last >= spacing_m - 1e-9:
-            keep.append(k)
-            last = s[k]
-    return np.asarray(keep, dtype=np.int64)
+    target = np.arange(0.0, s[-1] + spacing_m / 2, spacing_m)
+    j = np.clip(np.searchsorted(s, target, side="left"), 1, max(n - 1, 1))
+    lo = j - 1
+    hi = np.minimum(j, n - 1)
+    pick = np.where(np.abs(s[hi] - target) < np.abs(s[lo] - target), hi, lo)
+    # the earliest sample at the picked arc length (a stop leaves many with the same one)
+    pick = np.searchsorted(s, s[pick], side="left")
+    return np.unique(pick).astype(np.int64)
 

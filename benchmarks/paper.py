@@ -1,0 +1,73 @@
+"""The paper's experiment on the synthetic world: the `paper` scenario, all policies, the
+report, and RESULTS.md with our tables beside the paper's (not run in CI).
+
+    python benchmarks/paper.py [--out experiments/paper] [--workers 2] [--preset paper]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from placecam.api import evaluate_results
+from placecam.config import preset
+from placecam.evaluate import failures_markdown, summary_markdown
+from placecam.pipeline import run_experiment
+from placecam.report.paper import failures_side_by_side, table1_side_by_side, table2_side_by_side
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def md_table(df) -> str:
+    cols = list(df.columns)
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        out.append("| " + " | ".join(f"{v:.1f}" if isinstance(v, (float, np.floating)) else str(v)
+                                     for v in r.to_numpy()) + " |")
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="experiments/paper")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--results-md", default=str(ROOT / "RESULTS.md"))
+    a = ap.parse_args()
+    conf = preset(a.preset)
+    conf.workers = a.workers
+    exp = Path(a.out)
+    t0 = time.perf_counter()
+    report = run_experiment(conf, exp)
+    wall = time.perf_counter() - t0
+    sel = exp / "selection.json"
+    ev, _ = evaluate_results(exp / "results" / "query.parquet", exp / "data" / "query", sel, exp / "eval" / "query")
+    parts = ["# Results: the paper's experiment on placecam's synthetic world", "",
+             f"Produced by `python {os.path.relpath(sys.argv[0], ROOT)} {' '.join(sys.argv[1:])}` "
+             f"({a.preset} scenario, {wall / 60:.1f} min end to end on this machine; "
+             f"report: `{os.path.relpath(report, ROOT) if report.is_relative_to(ROOT) else report}`).", "",
+             "The synthetic logs stand in for the Ford AV logs by environment type (highway, airport, "
+             "urban, university, suburban). Numbers are not expected to match the paper's; the "
+             "comparison is of shape: which policies lead, and how many slices fail.", "",
+             "## Table I: recall (%) per log, query traverse", "", summary_markdown(ev),
+             "## Failed slices", "", failures_markdown(ev),
+             "### Static vs dynamic beside the paper", "", md_table(failures_side_by_side(ev)),
+             "## Table I beside the paper (per environment)", "", md_table(table1_side_by_side(ev))]
+    tg = exp / "results" / "query_timegap.parquet"
+    if tg.exists():
+        ev2, _ = evaluate_results(tg, exp / "data" / "query_timegap", sel, exp / "eval" / "query_timegap")
+        parts += ["## Table II: the time-gap query", "", summary_markdown(ev2),
+                  "### Beside the paper's Table II", "", md_table(table2_side_by_side(ev2))]
+    comp = ev.compute[["name", "cameras_per_frame", "seconds_per_frame"]]
+    parts += ["## Compute cost per policy", "", md_table(comp)]
+    Path(a.results_md).write_text("\n".join(parts) + "\n")
+    print(f"wrote {a.results_md}")
+
+
+if __name__ == "__main__":
+    main()
