@@ -26,7 +26,7 @@ body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em au
 color:#222;line-height:1.45;padding:0 1em}
 h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;margin-top:2em;border-bottom:1px solid #ddd}
 table{border-collapse:collapse;margin:.6em 0;font-size:.85em}
-th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}th{background:#f3f3f3}
+th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}th{background:#f3f3f3;text-align:center}
 td:first-child,th:first-child{text-align:left}
 tr.ours td{font-weight:600}.best{background:#e6f2e6}.fail{color:#c00;font-weight:600}
 .note{color:#555;font-size:.9em}img{max-width:100%;border:1px solid #eee;margin:.4em 0}
@@ -43,6 +43,8 @@ def _img(path: Path | None, alt: str) -> str:
 
 
 def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
     if isinstance(v, (float, np.floating)):
         return "-" if not np.isfinite(v) else f"{v:.1f}"
     return html.escape(str(v))
@@ -58,7 +60,7 @@ def _table(df: pd.DataFrame, best_cols: list | None = None, index: bool = False)
     head = "".join(f"<th>{html.escape(' '.join(map(str, c)) if isinstance(c, tuple) else str(c))}</th>"
                    for c in d.columns)
     rows = []
-    for _, r in d.iterrows():
+    for r in d.to_dict("records"):  # keeps each column's type (iterrows would upcast ints)
         cells = []
         for c in d.columns:
             v = r[c]
@@ -107,9 +109,9 @@ def _kpis(ev: Evaluation) -> str:
             b = f.loc[("dynamic", t)]
         except KeyError:
             continue
-        out.append(f'<div class="kpi">failed slices at {t:g} m<br>static <b>{a.failed_slices}</b> &rarr; '
-                   f'dynamic <b>{b.failed_slices}</b> <span class="note">of {a.total_slices}'
-                   f' ({a.km_failed:.1f} &rarr; {b.km_failed:.1f} km)</span></div>')
+        out.append(f'<div class="kpi">failed slices at {t:g} m<br>static <b>{int(a.failed_slices)}</b> &rarr; '
+                   f'dynamic <b>{int(b.failed_slices)}</b> <span class="note">of {int(a.total_slices)}'
+                   f' ({a.km_failed:.1f} &rarr; {b.km_failed:.1f} km of road)</span></div>')
     return "".join(out)
 
 
@@ -195,13 +197,14 @@ def build_report(
                  + f"; {int(sel_t['fallback'].sum())} fell back to their slice's static camera.</p>")
     if map_stats:
         parts.append("<h2>Maps</h2>")
-        parts.append(_table(pd.DataFrame(map_stats).T, index=True))
+        parts.append(_table(pd.DataFrame.from_dict(map_stats, orient="index"), index=True))
     if run_info:
         stages = run_info.get("stages", {})
         if stages:
             parts.append("<h2>Run</h2>")
             parts.append(_table(pd.DataFrame(
-                [{"stage": k, "seconds": v.get("seconds", np.nan), "skipped": v.get("skipped", False)}
+                [{"stage": k, "seconds (when it ran)": v.get("seconds", np.nan),
+                  "up to date this run": v.get("skipped", False)}
                  for k, v in stages.items()])))
     body = "\n".join(parts)
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"

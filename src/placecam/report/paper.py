@@ -89,7 +89,7 @@ def failures_side_by_side(ev: Evaluation) -> pd.DataFrame:
     for pol in ("static", "dynamic"):
         for r in f[f["policy"] == pol].itertuples():
             pr = p[(p["method"] == POLICY_NAMES[pol]) & np.isclose(p["tolerance_m"], r.tolerance_m)]
-            rows.append({"method": POLICY_NAMES[pol], "tolerance_m": r.tolerance_m,
+            rows.append({"method": POLICY_NAMES[pol], "tolerance": f"{r.tolerance_m:g} m",
                          "ours_failed": f"{r.failed_slices}/{r.total_slices}",
                          "ours_percent": r.percent, "ours_km": r.km_failed,
                          "paper_failed": f"{int(pr.failed_slices.iloc[0])}/{int(pr.total_slices.iloc[0])}" if len(pr) else "",
