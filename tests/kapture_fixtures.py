@@ -217,3 +217,44 @@ def make_dataset(
     make_traverse(query, world, qx, lateral=0.4, yaw_jitter_deg=1.0, cameras=cameras, rig=rig,
                   gnss_sigma=1.0, seed=seed + 2, t0=1000, **(query_kwargs or {}))
     return mapping, query
+
+
+# --------------------------------------------------------------------------------------------
+# Built once per test session and shared by the test modules.
+
+_CASES: dict[str, dict] = {}
+
+RIG_MODELS = {"FL": "PINHOLE", "FR": "SIMPLE_RADIAL", "SL": "OPENCV", "SR": "PINHOLE"}
+
+
+def case(tmp_path_factory, kind: str = "rig") -> dict:
+    """A mapped dataset: ``rig`` (4-camera rig, three camera models, a camera absent from one
+    query frame, a missing and a truncated query image) or ``percam`` (per-camera
+    trajectories, no rigs.txt, 2 cameras at 256x192). Features of mapping and query and the
+    per-camera maps are built once per session.
+
+    Returns paths: root, mapping, query, map_h5, query_h5, maps; and the query ``bad`` images.
+    """
+    if kind in _CASES:
+        return _CASES[kind]
+    from placecam import features, mapping
+
+    root = tmp_path_factory.mktemp(f"case_{kind}")
+    if kind == "rig":
+        cams = default_cameras(320, 240, RIG_MODELS)
+        qk = {"missing": {1: ["SR"]}, "absent": [(2, "FR")], "truncated": [(3, "SL")]}
+        m, q = make_dataset(root, n_map=14, n_query=5, cameras=cams, rig=True, query_kwargs=qk)
+        bad = {"absent": "FR/001002.png", "truncated": "SL/001003.png"}
+    elif kind == "percam":
+        cams = {k: v for k, v in default_cameras(256, 192).items() if k in ("FL", "SL")}
+        m, q = make_dataset(root, n_map=12, n_query=4, cameras=cams, rig=False, seed=5)
+        bad = {}
+    else:
+        raise ValueError(kind)
+    map_h5 = features.main(m, root / "features" / "mapping.h5", progress=False)
+    query_h5 = features.main(q, root / "features" / "query.h5", progress=False)
+    mapping.main(m, map_h5, root / "maps")
+    out = {"root": root, "mapping": m, "query": q, "map_h5": map_h5, "query_h5": query_h5,
+           "maps": root / "maps", "bad": bad, "cameras": cams}
+    _CASES[kind] = out
+    return out

@@ -24,12 +24,12 @@ import json
 import logging
 import os
 from collections.abc import Iterable
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, StageError
+from .parallel import one_blas_thread, process_pool
 
 log = logging.getLogger(__name__)
 
@@ -193,6 +193,7 @@ def list_images(f) -> dict[str, str | None]:
     return out
 
 
+@one_blas_thread
 def main(
     traverse_dir: str | Path,
     out_h5: str | Path,
@@ -253,7 +254,7 @@ def main(
             for j in todo:
                 store(_extract_job(j))
         else:
-            pool = ProcessPoolExecutor(max_workers=workers, initializer=quiet_colmap)
+            pool = process_pool(workers, quiet_colmap)
             try:
                 for res in pool.map(_extract_job, todo, chunksize=8):
                     store(res)

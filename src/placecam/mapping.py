@@ -9,8 +9,8 @@ reprojection error and triangulation angle.
 Writes, per model ``out_dir/<name>/`` (``<name>`` = camera, or ``joint``)::
 
     cameras.bin images.bin points3D.bin rigs.bin frames.bin   COLMAP model (opens in the GUI)
-    index.h5        fast lookup for localization: per image name, centre, optical axis,
-                    point3D id per keypoint (-1 = none); points3D ids and xyz
+    index.h5        fast lookup for localization (:func:`write_index`): per image name,
+                    centre, optical axis, pose, 3D point of each keypoint; points3D xyz
 and ``out_dir/stats.json``: mode, conf, and per model the number of images, pairs, points,
 mean track length, mean reprojection error and runtime.
 """
@@ -31,6 +31,7 @@ from .errors import InputError, StageError
 from .features import merge_conf, quiet_colmap, read_features
 from .fileio import write_json
 from .geometry import Pose
+from .parallel import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -208,33 +209,52 @@ def _filter_points(rec, max_err: float, min_angle_deg: float, min_track: int) ->
     return len(bad)
 
 
+INDEX_VERSION = 2
+
+
 def write_index(rec, path: Path) -> Path:
-    """The lookup table localization reads (see the module docstring)."""
+    """The lookup table localization reads, as flat arrays (one read each)::
+
+        names [N] str, camera_ids [N], centers [N x 3], axes [N x 3] (optical axis in world),
+        qvecs [N x 4], tvecs [N x 3] (cam_from_world), offsets [N + 1],
+        p3d_rows [sum of keypoints] (row in points3D of keypoint k of image i at
+        offsets[i] + k; -1 = none), points3D [P x 3], point3D_ids [P]
+    """
     import h5py
 
     from .fileio import atomic_write
 
+    ids = np.array(sorted(rec.points3D), np.int64)
+    row = {int(i): k for k, i in enumerate(ids)}
+    xyz = np.array([rec.points3D[i].xyz for i in ids], np.float64).reshape(-1, 3)
+    names, cam_ids, centers, axes, qvecs, tvecs, rows = [], [], [], [], [], [], []
+    for iid in sorted(rec.images):
+        im = rec.images[iid]
+        pose = pose_from_rigid3d(im.cam_from_world())
+        names.append(im.name)
+        cam_ids.append(int(im.camera_id))
+        centers.append(pose.center)
+        axes.append(pose.R[2])
+        qvecs.append(pose.qvec)
+        tvecs.append(pose.tvec)
+        rows.append(np.array([row[p.point3D_id] if p.has_point3D() else -1 for p in im.points2D],
+                             np.int64))
+    offsets = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64)
+
     def write(tmp):
         with h5py.File(tmp, "w") as f:
-            ids = np.array(sorted(rec.points3D), np.int64)
+            f.attrs["version"] = INDEX_VERSION
+            f.create_dataset("names", data=np.array(names, dtype=h5py.string_dtype()))
+            f.create_dataset("camera_ids", data=np.array(cam_ids, np.int64))
+            for k, v in (("centers", centers), ("axes", axes), ("tvecs", tvecs)):
+                f.create_dataset(k, data=np.array(v, np.float64).reshape(-1, 3))
+            f.create_dataset("qvecs", data=np.array(qvecs, np.float64).reshape(-1, 4))
+            f.create_dataset("offsets", data=offsets)
+            f.create_dataset("p3d_rows", data=np.concatenate(rows) if rows else
+                             np.zeros(0, np.int64))
+            f.create_dataset("points3D", data=xyz)
             f.create_dataset("point3D_ids", data=ids)
-            f.create_dataset("points3D", data=np.array([rec.points3D[i].xyz for i in ids],
-                                                       np.float64).reshape(-1, 3))
-            g = f.create_group("images")
-            cams = {cid: c for cid, c in rec.cameras.items()}
-            for iid in sorted(rec.images):
-                im = rec.images[iid]
-                pose = pose_from_rigid3d(im.cam_from_world())
-                p2d = im.points2D
-                p3 = np.array([p.point3D_id if p.has_point3D() else -1 for p in p2d], np.int64)
-                h = g.create_group(im.name)
-                h.create_dataset("point3D_ids", data=p3)
-                h.attrs["center"] = pose.center
-                h.attrs["axis"] = pose.R[2]
-                h.attrs["qvec"] = pose.qvec
-                h.attrs["tvec"] = pose.tvec
-                h.attrs["camera_id"] = int(im.camera_id)
-                _ = cams
+
     return atomic_write(path, write)
 
 
@@ -273,6 +293,7 @@ def build_model(traverse, features_h5, cameras: list[str], model_dir: Path, conf
     return st
 
 
+@one_blas_thread
 def main(
     mapping_dir: str | Path,
     features_h5: str | Path,
@@ -305,7 +326,9 @@ def main(
                          mapping_dir)
     mode = JOINT if joint else "per_camera"
     stats_path = out_dir / "stats.json"
-    stats = {"mode": mode, "conf": conf, "cameras": cams, "maps": {}}
+    stats = {"mode": mode, "conf": conf, "cameras": cams,
+             "mapping_dir": str(mapping_dir.resolve()),
+             "features_h5": str(Path(features_h5).resolve()), "maps": {}}
     if stats_path.exists():
         old = json.loads(stats_path.read_text())
         if old.get("mode") == mode and old.get("conf") == json.loads(json.dumps(conf)):

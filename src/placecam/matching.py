@@ -32,25 +32,22 @@ def match_descriptors(d1: np.ndarray, d2: np.ndarray, conf: dict | None = None,
     if not normalized:
         d1, d2 = normalize_descriptors(d1), normalize_descriptors(d2)
     sim = d1 @ d2.T
+    rows = np.arange(len(d1))
+    nn = np.argmax(sim, axis=1)
+    s_best = sim[rows, nn]
+    nn21 = np.argmax(sim, axis=0) if c["mutual"] else None
     if sim.shape[1] >= 2:
-        top2 = np.argpartition(-sim, 1, axis=1)[:, :2]
-        s2 = np.take_along_axis(sim, top2, axis=1)
-        order = np.argsort(-s2, axis=1)
-        top2 = np.take_along_axis(top2, order, axis=1)
-        s2 = np.take_along_axis(s2, order, axis=1)
-        nn, s_best, s_second = top2[:, 0], s2[:, 0], s2[:, 1]
+        sim[rows, nn] = -np.inf
+        s_second = sim.max(axis=1)
     else:
-        nn = np.zeros(len(d1), np.int64)
-        s_best = sim[:, 0]
         s_second = np.full(len(d1), -1.0, np.float32)
     dist1 = np.sqrt(np.maximum(2.0 - 2.0 * s_best, 0.0))
     dist2 = np.sqrt(np.maximum(2.0 - 2.0 * s_second, 0.0))
     keep = dist1 <= c["max_distance"]
     if c["ratio"] < 1.0:
         keep &= dist1 < c["ratio"] * dist2
-    if c["mutual"]:
-        nn21 = np.argmax(sim, axis=0)
-        keep &= nn21[nn] == np.arange(len(d1))
+    if nn21 is not None:
+        keep &= nn21[nn] == rows
     i = np.flatnonzero(keep)
     return np.stack([i, nn[i]], 1).astype(np.int64)
 

@@ -1,0 +1,111 @@
+"""A process pool for per-image work, with one BLAS/OpenMP thread per worker.
+
+Each worker runs single-threaded numerical code (SIFT, matching, RANSAC); letting every
+worker's OpenBLAS start its own threads oversubscribes the cores and made 2 workers slower
+than 1. Stop the pool with ``shutdown(wait=True)`` (close and join): terminating pycolmap
+workers makes glog dump stacks.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_BLAS_SETTERS = ("openblas_set_num_threads", "scipy_openblas_set_num_threads64_",
+                 "scipy_openblas_set_num_threads", "openblas_set_num_threads64_")
+
+
+def _blas_libs():
+    import ctypes
+
+    import numpy  # noqa: F401  (loads numpy's OpenBLAS)
+
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as fh:
+            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln}
+    except OSError:
+        return []
+    out = []
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for sym in _BLAS_SETTERS:
+            if hasattr(lib, sym):
+                get = sym.replace("set_num_threads", "get_num_threads")
+                out.append((getattr(lib, sym), getattr(lib, get, None)))
+                break
+    return out
+
+
+@contextmanager
+def single_blas_thread():
+    """Run the block with one OpenBLAS thread, restoring the previous count afterwards."""
+    libs = _blas_libs()
+    old = [g() if g is not None else None for _, g in libs]
+    for s, _ in libs:
+        s(1)
+    try:
+        yield
+    finally:
+        for (s, _), n in zip(libs, old, strict=True):
+            if n is not None:
+                s(int(n))
+
+
+def one_blas_thread(fn):
+    """Decorator: run ``fn`` under :func:`single_blas_thread`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with single_blas_thread():
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def limit_blas_threads(n: int = 1) -> bool:
+    """Set the thread count of the OpenBLAS libraries loaded in this process (numpy's, scipy's).
+
+    The per-image matrices are small (a few hundred rows): with several BLAS threads on a busy
+    machine one 400 x 400 descriptor product took 13 ms instead of 0.5 ms. Returns whether a
+    library was found. Linux only (reads /proc/self/maps); elsewhere a no-op.
+    """
+    libs = _blas_libs()
+    for s, _ in libs:
+        s(int(n))
+    return bool(libs)
+
+
+def _init(initializer, initargs):
+    limit_blas_threads(1)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def process_pool(workers: int, initializer=None, initargs=()) -> ProcessPoolExecutor:
+    """A ``ProcessPoolExecutor`` of ``workers`` single-threaded (BLAS/OpenMP) processes.
+
+    The platform's default start method (fork on Linux: scripts need no ``__main__`` guard);
+    each worker sets its OpenBLAS thread count to 1 before ``initializer`` runs, and the
+    thread environment variables are 1 while the workers start (for spawned workers).
+    """
+    old = {k: os.environ.get(k) for k in _THREAD_VARS}
+    try:
+        for k in _THREAD_VARS:
+            os.environ[k] = "1"
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_init,
+                                   initargs=(initializer, tuple(initargs)))
+        for _ in range(workers):  # start the workers now, while the variables are set
+            pool.submit(os.getpid)
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return pool
