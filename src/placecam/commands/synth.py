@@ -1,7 +1,62 @@
-"""CLI commands of this area (filled in by the issue that owns it)."""
+"""``placecam synth``: generate the synthetic multi-camera driving world as kapture datasets."""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
+from ..errors import InputError
+
+
+def _parse_size(size: str | None) -> tuple[int, int] | None:
+    if size is None:
+        return None
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError as exc:
+        raise InputError(f"--size must look like 640x480, got {size!r}") from exc
+    if not (64 <= w <= 4096 and 64 <= h <= 4096):
+        raise InputError(f"--size {size}: width and height must be within 64..4096")
+    return w, h
+
 
 def register(app: typer.Typer) -> None:
-    """Add this area's commands to the ``placecam`` app."""
+    """Add the ``synth`` command to the ``placecam`` app."""
+
+    @app.command("synth")
+    def synth(
+        out: Path = typer.Option(..., "--out", help="Output folder (created; resumes if present)."),
+        scenario: str = typer.Option("demo", "--scenario", help="tiny, demo or paper."),
+        seed: int = typer.Option(0, "--seed", help="World and noise seed."),
+        length_m: float = typer.Option(
+            None, "--length-m", help="Stretch the scenario's logs to this total length."
+        ),
+        size: str = typer.Option(None, "--size", help="Image size WxH (default: the scenario's)."),
+        traverses: str = typer.Option(
+            None,
+            "--traverses",
+            help="Comma-separated subset of mapping,training,query,query_timegap.",
+        ),
+        gnss_sigma_m: float = typer.Option(2.0, "--gnss-sigma-m", help="GNSS prior noise (m)."),
+        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+    ):
+        """Render the synthetic route with the four-camera rig, one kapture dataset per traverse."""
+        from ..synth import SCENARIOS, generate
+
+        if scenario not in SCENARIOS:
+            raise InputError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+        names = [t.strip() for t in traverses.split(",") if t.strip()] if traverses else None
+        paths = generate(
+            out,
+            scenario=scenario,
+            seed=seed,
+            length_m=length_m,
+            size=_parse_size(size),
+            traverses=names,
+            progress=not no_progress,
+            gnss_sigma_m=gnss_sigma_m,
+        )
+        for name, p in paths.items():
+            typer.echo(f"{name}: {p}")
+        typer.echo(f"scene: {Path(out) / 'scene.json'}")

@@ -23,12 +23,22 @@ class MeshBuilder:
         self.chunk_m = chunk_m
         self.s_min = s_min
         self.parts: dict[int, list[np.ndarray]] = {}
+        self.alpha_parts: dict[int, list[np.ndarray]] = {}  # alpha-tested (drawn last)
 
     def chunk_of(self, s: float) -> int:
         return int((s - self.s_min) // self.chunk_m)
 
-    def quad(self, s: float, corners, uvs, layer: str, tint=(1, 1, 1), mat: float = 0.0,
-             grime: float = 0.0, normal=None) -> None:
+    def quad(
+        self,
+        s: float,
+        corners,
+        uvs,
+        layer: str,
+        tint=(1, 1, 1),
+        mat: float = 0.0,
+        grime: float = 0.0,
+        normal=None,
+    ) -> None:
         """Corners [4 x 3] counter-clockwise seen from the front: bl, br, tr, tl."""
         c = np.asarray(corners, np.float64)
         if normal is None:
@@ -45,10 +55,24 @@ class MeshBuilder:
         v[:, 9:12] = tint
         v[:, 12] = mat
         v[:, 13] = grime
-        self.parts.setdefault(self.chunk_of(s), []).append(v)
+        target = self.alpha_parts if mat >= ALPHA else self.parts
+        target.setdefault(self.chunk_of(s), []).append(v)
 
-    def wall(self, s, a, b, z0, z1, layer, u_off=0.0, v_off=0.0, tint=(1, 1, 1), mat=0.0,
-             grime=0.0, out=0.0):
+    def wall(
+        self,
+        s,
+        a,
+        b,
+        z0,
+        z1,
+        layer,
+        u_off=0.0,
+        v_off=0.0,
+        tint=(1, 1, 1),
+        mat=0.0,
+        grime=0.0,
+        out=0.0,
+    ):
         """Vertical rectangle from a to b (xy), seen from its front: a on the viewer's left.
 
         The outward normal is cross(b - a, up); u runs along a->b, v up, in layer repeats.
@@ -66,8 +90,16 @@ class MeshBuilder:
         corners = [[a[0], a[1], z0], [b[0], b[1], z0], [b[0], b[1], z1], [a[0], a[1], z1]]
         u0, u1 = u_off, u_off + length / su
         v0, v1 = v_off + z0 / sv, v_off + z1 / sv
-        self.quad(s, corners, [[u0, v0], [u1, v0], [u1, v1], [u0, v1]], layer, tint, mat,
-                  grime, normal=np.array([n2[0], n2[1], 0.0]))
+        self.quad(
+            s,
+            corners,
+            [[u0, v0], [u1, v0], [u1, v1], [u0, v1]],
+            layer,
+            tint,
+            mat,
+            grime,
+            normal=np.array([n2[0], n2[1], 0.0]),
+        )
 
     def ground(self, s, pts, layer, z=0.0, tint=(1, 1, 1), grime=0.0, uv_scale=None):
         """Horizontal quad from 4 xy points (counter-clockwise from above), UV = world xy."""
@@ -76,8 +108,23 @@ class MeshBuilder:
         corners = np.c_[p, np.full(4, z)]
         self.quad(s, corners, p / [su, sv], layer, tint, 0.0, grime, normal=UP)
 
-    def box(self, s, centre_xy, heading, length, width, z0, z1, layer, tint=(1, 1, 1),
-            u_off=0.0, v_off=0.0, grime=0.0, roof_layer=None, side_layer=None):
+    def box(
+        self,
+        s,
+        centre_xy,
+        heading,
+        length,
+        width,
+        z0,
+        z1,
+        layer,
+        tint=(1, 1, 1),
+        u_off=0.0,
+        v_off=0.0,
+        grime=0.0,
+        roof_layer=None,
+        side_layer=None,
+    ):
         """An oriented box: footprint centred at centre_xy, long axis along ``heading``."""
         t = np.array([np.cos(heading), np.sin(heading)])
         n = np.array([-np.sin(heading), np.cos(heading)])
@@ -86,16 +133,21 @@ class MeshBuilder:
         p = [c - hl * t - hw * n, c + hl * t - hw * n, c + hl * t + hw * n, c - hl * t + hw * n]
         for i in range(4):
             lay = layer if (i % 2 == 0 or side_layer is None) else side_layer
-            self.wall(s, p[i], p[(i + 1) % 4], z0, z1, lay, u_off + 0.37 * i, v_off, tint,
-                      grime=grime)
+            self.wall(
+                s, p[i], p[(i + 1) % 4], z0, z1, lay, u_off + 0.37 * i, v_off, tint, grime=grime
+            )
         self.ground(s, p, roof_layer or layer, z=z1, tint=tint)
 
-    def build(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(vertices [V x 14] float32, chunk ids [C], first vertex of each chunk [C + 1])."""
-        keys = sorted(self.parts)
+    def build(self, alpha: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(vertices [V x 14] float32, chunk ids [C], first vertex of each chunk [C + 1]).
+
+        ``alpha``: the alpha-tested quads instead of the opaque ones.
+        """
+        parts = self.alpha_parts if alpha else self.parts
+        keys = sorted(parts)
         arrays, starts, n = [], [0], 0
         for k in keys:
-            a = np.concatenate(self.parts[k])
+            a = np.concatenate(parts[k])
             arrays.append(a)
             n += len(a)
             starts.append(n)

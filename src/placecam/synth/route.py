@@ -21,8 +21,9 @@ class Route:
     heading: np.ndarray  # [N] radians, 0 = east, counter-clockwise
 
     @classmethod
-    def generate(cls, rng: np.random.Generator, s0: float, s1: float, curvature_of_s,
-                 step: float = 0.5) -> Route:
+    def generate(
+        cls, rng: np.random.Generator, s0: float, s1: float, curvature_of_s, step: float = 0.5
+    ) -> Route:
         """Integrate a smooth random curvature; ``curvature_of_s(s)`` gives the max |kappa|."""
         s = np.arange(s0, s1 + step, step)
         ctrl_s = np.arange(s0 - 100.0, s1 + 200.0, 60.0)

@@ -111,8 +111,13 @@ class World:
                         if s < lgb.s1 < s + length:
                             length = lgb.s1 - s
                     length = max(length, 4.0)
-                seg = {"kind": kind, "side": "left" if side > 0 else "right",
-                       "s_start_m": round(s, 2), "s_end_m": round(s + length, 2), "env": env.name}
+                seg = {
+                    "kind": kind,
+                    "side": "left" if side > 0 else "right",
+                    "s_start_m": round(s, 2),
+                    "s_end_m": round(s + length, 2),
+                    "env": env.name,
+                }
                 self.segments.append(seg)
                 self._fill(rng, env, kind, side, s, s + length)
                 s += length
@@ -128,22 +133,41 @@ class World:
 
         def building(layer, a, b, dnear, depth, h, shop=False, tint=None, alt=True):
             changed = alt and rng.random() < 0.3
-            self._add(kind="building", side=sd, s0=a, s1=b, dnear=dnear, depth=depth, h=h,
-                      layer=layer, u=float(rng.uniform(0, 1)), v=float(rng.uniform(0, 1)),
-                      tint=tint or tuple(rng.uniform(0.85, 1.15, 3)), shop=shop,
-                      shop_u=float(rng.uniform(0, 1)),
-                      changed=bool(changed),
-                      alt_layer=FACADE_LAYERS[int(rng.integers(len(FACADE_LAYERS)))],
-                      alt_u=float(rng.uniform(0, 1)))
+            self._add(
+                kind="building",
+                side=sd,
+                s0=a,
+                s1=b,
+                dnear=dnear,
+                depth=depth,
+                h=h,
+                layer=layer,
+                u=float(rng.uniform(0, 1)),
+                v=float(rng.uniform(0, 1)),
+                tint=tint or tuple(rng.uniform(0.85, 1.15, 3)),
+                shop=shop,
+                shop_u=float(rng.uniform(0, 1)),
+                changed=bool(changed),
+                alt_layer=FACADE_LAYERS[int(rng.integers(len(FACADE_LAYERS)))],
+                alt_u=float(rng.uniform(0, 1)),
+            )
 
         def trees(a, b, d0, d1, spacing, rows=1):
-            for r in range(rows):
+            for _row in range(rows):
                 s = a + rng.uniform(0, spacing)
                 while s < b:
-                    self._add(kind="tree", side=sd, s=s, d=side * rng.uniform(d0, d1),
-                              trunk=float(rng.uniform(1.8, 3.5)), crown=float(rng.uniform(2.0, 3.5)),
-                              tint=tuple(rng.uniform(0.8, 1.2, 3)), rot=float(rng.uniform(0, np.pi)),
-                              gone=bool(rng.random() < 0.1), autumn=float(rng.uniform(0.5, 1.0)))
+                    self._add(
+                        kind="tree",
+                        side=sd,
+                        s=s,
+                        d=side * rng.uniform(d0, d1),
+                        trunk=float(rng.uniform(1.8, 3.5)),
+                        crown=float(rng.uniform(2.0, 3.5)),
+                        tint=tuple(rng.uniform(0.8, 1.2, 3)),
+                        rot=float(rng.uniform(0, np.pi)),
+                        gone=bool(rng.random() < 0.1),
+                        autumn=float(rng.uniform(0.5, 1.0)),
+                    )
                     s += spacing * rng.uniform(0.6, 1.4)
                 d0, d1 = d1, d1 + (d1 - d0)
 
@@ -151,15 +175,28 @@ class World:
             s = s0 + rng.uniform(0, 2)
             while s < s1 - 4:
                 w = min(float(rng.uniform(*w_rng)), s1 - s)
-                building(layers[int(rng.integers(len(layers)))], s, s + w,
-                         edge + rng.uniform(*dnear_rng), rng.uniform(*depth_rng),
-                         rng.uniform(*h_rng), shop=rng.random() < shop_p)
+                building(
+                    layers[int(rng.integers(len(layers)))],
+                    s,
+                    s + w,
+                    edge + rng.uniform(*dnear_rng),
+                    rng.uniform(*depth_rng),
+                    rng.uniform(*h_rng),
+                    shop=rng.random() < shop_p,
+                )
                 s += w + rng.uniform(*gap_rng)
 
         if kind == "facade":
             if env.name == "urban":
-                row_of_buildings(FACADE_LAYERS + ["brick"], (0, 0.5), (10, 20), (9, 24), (8, 22),
-                                 (0, 1.5), shop_p=0.7)
+                row_of_buildings(
+                    FACADE_LAYERS + ["brick"],
+                    (0, 0.5),
+                    (10, 20),
+                    (9, 24),
+                    (8, 22),
+                    (0, 1.5),
+                    shop_p=0.7,
+                )
             else:
                 row_of_buildings(FACADE_LAYERS, (3, 8), (10, 16), (8, 14), (12, 24), (2, 6))
         elif kind == "repetitive":
@@ -176,56 +213,102 @@ class World:
             layer = "concrete" if kind == "blank" else "barrier"
             while s < s1 - 2:
                 b = min(s + 20, s1)
-                building(layer, s, b, dn, 12 if kind == "blank" else 0.4, h, alt=False,
-                         tint=(1, 1, 1))
+                building(
+                    layer, s, b, dn, 12 if kind == "blank" else 0.4, h, alt=False, tint=(1, 1, 1)
+                )
                 s = b
         elif kind == "lot":  # vacant lot / parking: open paved ground, a few persistent cars
             self._add(kind="lot", side=sd, s0=s0, s1=s1, d0=edge, d1=edge + 30)
             for _ in range(int((s1 - s0) / 12)):
-                self._add(kind="car", side=sd, s=float(rng.uniform(s0 + 3, s1 - 3)),
-                          d=side * (edge + rng.uniform(4, 25)), heading=float(rng.choice([0, np.pi / 2])),
-                          tint=tuple(rng.uniform(0.2, 1.0, 3)))
+                self._add(
+                    kind="car",
+                    side=sd,
+                    s=float(rng.uniform(s0 + 3, s1 - 3)),
+                    d=side * (edge + rng.uniform(4, 25)),
+                    heading=float(rng.choice([0, np.pi / 2])),
+                    tint=tuple(rng.uniform(0.2, 1.0, 3)),
+                )
         elif kind == "trees":
-            trees(s0, s1, edge + 1, edge + 4, 9.0)
+            if env.name == "highway":  # a belt of trees and bushes beyond the shoulder
+                trees(s0, s1, edge + 3, edge + 9, 6.0, rows=2)
+            else:
+                trees(s0, s1, edge + 1, edge + 4, 9.0)
         elif kind == "lawn_trees":
             trees(s0, s1, edge + 3, edge + 12, 12.0, rows=2)
         elif kind == "dense_trees":
             trees(s0, s1, edge + 0.5, edge + 4, 4.5, rows=3)
         elif kind == "campus":
-            row_of_buildings(["campus", "brick", "facade_b"], (8, 22), (15, 30), (10, 16),
-                             (18, 25), (6, 15))
+            row_of_buildings(
+                ["campus", "brick", "facade_b"], (8, 22), (15, 30), (10, 16), (18, 25), (6, 15)
+            )
             trees(s0, s1, edge + 1, edge + 5, 14.0)
         elif kind == "houses":
             s = s0 + rng.uniform(0, 4)
             while s < s1 - 8:
                 w = float(rng.uniform(9, 14))
-                self._add(kind="house", side=sd, s0=s, s1=min(s + w, s1), dnear=edge + rng.uniform(6, 12),
-                          depth=float(rng.uniform(8, 11)), h=float(rng.uniform(3.0, 5.8)),
-                          u=float(rng.uniform(0, 1)), tint=tuple(rng.uniform(0.7, 1.2, 3)),
-                          changed=bool(rng.random() < 0.2))
+                self._add(
+                    kind="house",
+                    side=sd,
+                    s0=s,
+                    s1=min(s + w, s1),
+                    dnear=edge + rng.uniform(6, 12),
+                    depth=float(rng.uniform(8, 11)),
+                    h=float(rng.uniform(3.0, 5.8)),
+                    u=float(rng.uniform(0, 1)),
+                    tint=tuple(rng.uniform(0.7, 1.2, 3)),
+                    changed=bool(rng.random() < 0.2),
+                )
                 if rng.random() < 0.6:
-                    self._add(kind="tree", side=sd, s=s + rng.uniform(0, w), d=side * (edge + rng.uniform(1, 5)),
-                              trunk=float(rng.uniform(2, 3.5)), crown=float(rng.uniform(2.5, 4)),
-                              tint=tuple(rng.uniform(0.8, 1.2, 3)), rot=float(rng.uniform(0, np.pi)),
-                              gone=bool(rng.random() < 0.1), autumn=float(rng.uniform(0.5, 1.0)))
+                    self._add(
+                        kind="tree",
+                        side=sd,
+                        s=s + rng.uniform(0, w),
+                        d=side * (edge + rng.uniform(1, 5)),
+                        trunk=float(rng.uniform(2, 3.5)),
+                        crown=float(rng.uniform(2.5, 4)),
+                        tint=tuple(rng.uniform(0.8, 1.2, 3)),
+                        rot=float(rng.uniform(0, np.pi)),
+                        gone=bool(rng.random() < 0.1),
+                        autumn=float(rng.uniform(0.5, 1.0)),
+                    )
                 s += w + rng.uniform(4, 10)
         elif kind == "hedge":
-            self._add(kind="hedge", side=sd, s0=s0, s1=s1, d=side * (edge + 0.8),
-                      h=float(rng.uniform(1.5, 2.6)))
+            self._add(
+                kind="hedge",
+                side=sd,
+                s0=s0,
+                s1=s1,
+                d=side * (edge + 0.8),
+                h=float(rng.uniform(1.5, 2.6)),
+            )
             trees(s0, s1, edge + 6, edge + 12, 10.0)
         elif kind == "hangar":
             s = s0 + rng.uniform(0, 10)
             while s < s1 - 15:
                 w = min(float(rng.uniform(25, 25)), s1 - s)
-                building("corrugated", s, s + w, edge + rng.uniform(15, 45), rng.uniform(25, 50),
-                         rng.uniform(8, 14), alt=False, tint=tuple(rng.uniform(0.8, 1.1, 3)))
+                building(
+                    "corrugated",
+                    s,
+                    s + w,
+                    edge + rng.uniform(15, 45),
+                    rng.uniform(25, 50),
+                    rng.uniform(8, 14),
+                    alt=False,
+                    tint=tuple(rng.uniform(0.8, 1.1, 3)),
+                )
                 s += w + rng.uniform(0, 20)
         elif kind in ("fence_field", "sign_field"):
             if kind == "fence_field":
                 self._add(kind="fence", side=sd, s0=s0, s1=s1, d=side * (edge + 3.0))
-            elif side < 0:
-                self._add(kind="sign", side=sd, s=float(rng.uniform(s0, s1)), d=side * (edge + 2.0),
-                          u=float(rng.uniform(0, 1)))
+            else:
+                for _ in range(max(1, int((s1 - s0) / 60))):
+                    self._add(
+                        kind="sign",
+                        side=sd,
+                        s=float(rng.uniform(s0, s1)),
+                        d=side * (edge + 2.0),
+                        u=float(rng.uniform(0, 1)),
+                    )
         # "field": nothing but ground (and the distant scenery)
         if kind in ("field", "fence_field", "sign_field") and rng.random() < 0.5:
             trees(s0, s1, edge + 30, edge + 60, 25.0)
@@ -235,18 +318,36 @@ class World:
             n = rng.poisson(env.trucks_per_km * (s1 - s0) / 1000.0)
             for _ in range(n):
                 s = float(rng.uniform(s0, s1))
-                self._add(kind="truck", side=sd, s=s, d=side * (env.half_road - 1.3),
-                          length=float(rng.uniform(7, 10)), tint=tuple(rng.uniform(0.9, 1.0, 3)))
+                # just outside the outer lane: in the parking lane, or over the verge
+                self._add(
+                    kind="truck",
+                    side=sd,
+                    s=s,
+                    d=side * (env.median / 2 + env.lanes * env.lane_w + 1.35),
+                    length=float(rng.uniform(7, 10)),
+                    tint=tuple(rng.uniform(0.9, 1.0, 3)),
+                )
 
     def _street_furniture(self, rng, side, s_lo, s_hi):
+        # guardrail posts along the highway shoulders (a repetitive, low structure)
+        s = s_lo
+        while s < s_hi:
+            env = self.env_at(s)[0]
+            if env.name == "highway":
+                self._add(kind="post", s=s, d=side * (env.half_road + 0.6))
+            s += 4.0
         s = s_lo
         while s < s_hi:
             env = self.env_at(s)[0]
             if env.poles_every_m <= 0:
                 s += 20
                 continue
-            self._add(kind="pole", side="left" if side > 0 else "right", s=s,
-                      d=side * (env.half_road + 0.4))
+            self._add(
+                kind="pole",
+                side="left" if side > 0 else "right",
+                s=s,
+                d=side * (env.half_road + 0.4),
+            )
             s += env.poles_every_m * rng.uniform(0.9, 1.1)
 
     def _distant(self, rng, s_lo, s_hi):
@@ -255,21 +356,40 @@ class World:
             env = self.env_at(s)[0]
             if env.distant:
                 side = rng.choice([-1, 1])
-                self._add(kind="distant", s=s, d=float(side * rng.uniform(120, 260)),
-                          w=float(rng.uniform(30, 90)), depth=float(rng.uniform(20, 60)),
-                          h=float(rng.uniform(15, 60)), u=float(rng.uniform(0, 1)))
+                self._add(
+                    kind="distant",
+                    s=s,
+                    d=float(side * rng.uniform(60, 220)),
+                    w=float(rng.uniform(30, 90)),
+                    depth=float(rng.uniform(20, 60)),
+                    h=float(rng.uniform(15, 60)),
+                    u=float(rng.uniform(0, 1)),
+                )
             s += rng.uniform(40, 90)
 
     def effects(self) -> dict:
         """Where each persistent effect is, for scene.json."""
-        trucks = [{"s_m": round(o["s"], 2), "side": o["side"], "length_m": round(o["length"], 2)}
-                  for o in self.objects if o["kind"] == "truck"]
-        changed = [{"s_start_m": round(o["s0"], 2), "s_end_m": round(o["s1"], 2), "side": o["side"]}
-                   for o in self.objects if o["kind"] in ("building", "house") and o.get("changed")]
-        felled = [{"s_m": round(o["s"], 2), "side": o["side"]}
-                  for o in self.objects if o["kind"] == "tree" and o["gone"]]
-        return {"roadside_segments": self.segments, "parked_trucks": trucks,
-                "timegap_changed_facades": changed, "timegap_felled_trees": felled}
+        trucks = [
+            {"s_m": round(o["s"], 2), "side": o["side"], "length_m": round(o["length"], 2)}
+            for o in self.objects
+            if o["kind"] == "truck"
+        ]
+        changed = [
+            {"s_start_m": round(o["s0"], 2), "s_end_m": round(o["s1"], 2), "side": o["side"]}
+            for o in self.objects
+            if o["kind"] in ("building", "house") and o.get("changed")
+        ]
+        felled = [
+            {"s_m": round(o["s"], 2), "side": o["side"]}
+            for o in self.objects
+            if o["kind"] == "tree" and o["gone"]
+        ]
+        return {
+            "roadside_segments": self.segments,
+            "parked_trucks": trucks,
+            "timegap_changed_facades": changed,
+            "timegap_felled_trees": felled,
+        }
 
     # ------------------------------------------------------------------ geometry
     def mesh(self, epoch: str = "2017"):
@@ -278,7 +398,7 @@ class World:
         later = epoch != "2017"
         for o in self.objects:
             getattr(self, "_mesh_" + o["kind"])(mb, o, later)
-        return mb.build()
+        return mb.build(), mb.build(alpha=True)
 
     def _road(self, mb: MeshBuilder):
         r = self.route
@@ -291,7 +411,9 @@ class World:
             c0, _, n0, _ = r.frame(s)
             c1, _, n1, _ = r.frame(s + step)
 
-            def strip(d0, d1, layer, z=0.0, tint=(1, 1, 1), grime=0.0):
+            def strip(
+                d0, d1, layer, z=0.0, tint=(1, 1, 1), grime=0.0, c0=c0, c1=c1, n0=n0, n1=n1, s=s
+            ):
                 pts = [c0 + d0 * n0, c1 + d0 * n1, c1 + d1 * n1, c0 + d1 * n0]
                 if d0 > d1:
                     pts = pts[::-1]
@@ -326,8 +448,9 @@ class World:
         # one large ground plane under everything, for the far field and the horizon
         lo = r.xy.min(0) - 800
         hi = r.xy.max(0) + 800
-        mb.parts.setdefault(-10**6, []).append(
-            _plane(lo, hi, z=-0.05, layer="grass"))
+        mb.parts.setdefault(10**9, []).append(
+            _plane(lo, hi, z=-0.05, layer="grass")
+        )  # last chunk: drawn after the near ones
 
     def _frame_box(self, s0, s1, dnear, depth, side):
         """Centre, heading, length, width of a box beside the road between s0 and s1."""
@@ -339,10 +462,26 @@ class World:
     def _mesh_building(self, mb, o, later):
         side = 1 if o["side"] == "left" else -1
         sm, c, h, length, depth = self._frame_box(o["s0"], o["s1"], o["dnear"], o["depth"], side)
-        layer, u = (o["alt_layer"], o["alt_u"]) if (later and o["changed"]) else (o["layer"], o["u"])
-        grime = 0.0 if layer in ("concrete", "barrier", "facade_repetitive") else 0.5
-        mb.box(sm, c, h, length + 0.3, depth, 0.0, o["h"], layer, tint=o["tint"], u_off=u,
-               v_off=o["v"], grime=grime, roof_layer="roof")
+        layer, u = (
+            (o["alt_layer"], o["alt_u"]) if (later and o["changed"]) else (o["layer"], o["u"])
+        )
+        # blank walls stay blank; sound walls (barrier panels) weather a little
+        grime = {"concrete": 0.0, "facade_repetitive": 0.0, "barrier": 0.35}.get(layer, 0.5)
+        mb.box(
+            sm,
+            c,
+            h,
+            length + 0.3,
+            depth,
+            0.0,
+            o["h"],
+            layer,
+            tint=o["tint"],
+            u_off=u,
+            v_off=o["v"],
+            grime=grime,
+            roof_layer="roof",
+        )
         if o["shop"]:
             t = np.array([np.cos(h), np.sin(h)])
             n = np.array([-np.sin(h), np.cos(h)])
@@ -355,24 +494,51 @@ class World:
         sm, c, h, length, depth = self._frame_box(o["s0"], o["s1"], o["dnear"], o["depth"], side)
         u = o["u"] + (0.5 if (later and o["changed"]) else 0.0)
         tint = tuple(np.array(o["tint"]) * (0.8 if (later and o["changed"]) else 1.0))
-        mb.box(sm, c, h, length, depth, 0.0, o["h"], "siding", tint=tint, u_off=u, grime=0.3,
-               roof_layer="roof")
+        mb.box(
+            sm,
+            c,
+            h,
+            length,
+            depth,
+            0.0,
+            o["h"],
+            "siding",
+            tint=tint,
+            u_off=u,
+            grime=0.3,
+            roof_layer="roof",
+        )
         # pitched roof: two sloping quads and two gables
         t = np.array([np.cos(h), np.sin(h)])
         n = np.array([-np.sin(h), np.cos(h)])
         hl, hw, z0, z1 = length / 2, depth / 2, o["h"], o["h"] + 2.5
+
         def P(a, b, z):
             p = c + a * t + b * n
             return [p[0], p[1], z]
-        mb.quad(sm, [P(-hl, -hw, z0), P(hl, -hw, z0), P(hl, 0, z1), P(-hl, 0, z1)],
-                [[0, 0], [length / 8, 0], [length / 8, hw / 8], [0, hw / 8]], "roof")
-        mb.quad(sm, [P(hl, hw, z0), P(-hl, hw, z0), P(-hl, 0, z1), P(hl, 0, z1)],
-                [[0, 0], [length / 8, 0], [length / 8, hw / 8], [0, hw / 8]], "roof")
+
+        mb.quad(
+            sm,
+            [P(-hl, -hw, z0), P(hl, -hw, z0), P(hl, 0, z1), P(-hl, 0, z1)],
+            [[0, 0], [length / 8, 0], [length / 8, hw / 8], [0, hw / 8]],
+            "roof",
+        )
+        mb.quad(
+            sm,
+            [P(hl, hw, z0), P(-hl, hw, z0), P(-hl, 0, z1), P(hl, 0, z1)],
+            [[0, 0], [length / 8, 0], [length / 8, hw / 8], [0, hw / 8]],
+            "roof",
+        )
         for a in (-hl, hl):
             sgn = 1 if a > 0 else -1
             p0, p1, p2 = P(a, -sgn * hw, z0), P(a, sgn * hw, z0), P(a, 0, z1)
-            mb.quad(sm, [p0, p1, p2, p2], [[0, .5], [1, .5], [.5, .8], [.5, .8]], "siding",
-                    tint=tint)
+            mb.quad(
+                sm,
+                [p0, p1, p2, p2],
+                [[0, 0.5], [1, 0.5], [0.5, 0.8], [0.5, 0.8]],
+                "siding",
+                tint=tint,
+            )
 
     def _mesh_tree(self, mb, o, later):
         if later and o["gone"]:
@@ -385,17 +551,32 @@ class World:
             a = o["rot"] + k * np.pi / 3
             dv = np.array([np.cos(a), np.sin(a)]) * r
             p0, p1 = c - dv, c + dv
-            mb.quad(o["s"], [[*p0, zc - r], [*p1, zc - r], [*p1, zc + r], [*p0, zc + r]],
-                    [[0, 0], [1, 0], [1, 1], [0, 1]], "foliage", tint=o["tint"],
-                    mat=FOLIAGE + ALPHA + o["autumn"] * 0.001)
+            mb.quad(
+                o["s"],
+                [[*p0, zc - r], [*p1, zc - r], [*p1, zc + r], [*p0, zc + r]],
+                [[0, 0], [1, 0], [1, 1], [0, 1]],
+                "foliage",
+                tint=o["tint"],
+                mat=FOLIAGE + ALPHA + o["autumn"] * 0.001,
+            )
 
     def _mesh_hedge(self, mb, o, later):
         s = o["s0"]
         while s < o["s1"] - 0.5:
             b = min(s + 10, o["s1"])
             c, _, n, h = self.route.frame(0.5 * (s + b))
-            mb.box(s, c + o["d"] * n, float(h), b - s + 0.2, 1.0, 0.0, o["h"], "hedge",
-                   u_off=s / 6.0, roof_layer="hedge")
+            mb.box(
+                s,
+                c + o["d"] * n,
+                float(h),
+                b - s + 0.2,
+                1.0,
+                0.0,
+                o["h"],
+                "hedge",
+                u_off=s / 6.0,
+                roof_layer="hedge",
+            )
             s = b
         # (hedges take the season's colour through the foliage flag of their texture tint)
 
@@ -417,8 +598,9 @@ class World:
 
     def _mesh_car(self, mb, o, later):
         c, _, n, h = self.route.frame(o["s"])
-        vehicle(mb, o["s"], c + o["d"] * n, float(h) + o["heading"], 4.5, 1.8, 1.5, "paint",
-                o["tint"])
+        vehicle(
+            mb, o["s"], c + o["d"] * n, float(h) + o["heading"], 4.5, 1.8, 1.5, "paint", o["tint"]
+        )
 
     def _mesh_lot(self, mb, o, later):
         side = 1 if o["side"] == "left" else -1
@@ -426,8 +608,12 @@ class World:
         s = o["s0"]
         while s < o["s1"] - 0.5:
             b = min(s + 5, o["s1"])
-            pts = [r.to_world(s, side * o["d0"]), r.to_world(b, side * o["d0"]),
-                   r.to_world(b, side * o["d1"]), r.to_world(s, side * o["d1"])]
+            pts = [
+                r.to_world(s, side * o["d0"]),
+                r.to_world(b, side * o["d0"]),
+                r.to_world(b, side * o["d1"]),
+                r.to_world(s, side * o["d1"]),
+            ]
             if side < 0:
                 pts = pts[::-1]
             mb.ground(s, pts, "asphalt", z=0.13, grime=0.5)
@@ -439,8 +625,34 @@ class World:
         mb.box(o["s"], c, float(h), 0.22, 0.22, 0.0, 7.5, "paint", tint=(0.45, 0.45, 0.48))
         side = 1 if o["d"] > 0 else -1
         _, _, n, _ = self.route.frame(o["s"])
-        mb.box(o["s"], c - side * 1.0 * n, float(h) + np.pi / 2, 2.0, 0.15, 7.3, 7.5, "paint",
-               tint=(0.45, 0.45, 0.48))
+        mb.box(
+            o["s"],
+            c - side * 1.0 * n,
+            float(h) + np.pi / 2,
+            2.0,
+            0.15,
+            7.3,
+            7.5,
+            "paint",
+            tint=(0.45, 0.45, 0.48),
+        )
+
+    def _mesh_post(self, mb, o, later):
+        c, _, _, h = self.route.frame(o["s"])
+        _, _, n, _ = self.route.frame(o["s"])
+        p = c + o["d"] * n
+        mb.box(o["s"], p, float(h), 0.15, 0.15, 0.0, 0.8, "paint", tint=(0.55, 0.55, 0.5))
+        mb.box(
+            o["s"],
+            p - np.sign(o["d"]) * 0.12 * n,
+            float(h),
+            4.0,
+            0.06,
+            0.45,
+            0.75,
+            "paint",
+            tint=(0.75, 0.76, 0.78),
+        )
 
     def _mesh_sign(self, mb, o, later):
         c, t, n, h = self.route.frame(o["s"])
@@ -450,21 +662,30 @@ class World:
             mb.box(o["s"], q, float(h), 0.25, 0.25, 0.0, 5.5, "paint", tint=(0.5, 0.5, 0.5))
         # the board faces the oncoming (ego) traffic: its normal is -t
         a, b = p + 3.0 * n, p - 3.0 * n  # viewer (looking along +t) sees left = +n
-        mb.wall(o["s"], a, b, 3.0, 5.5, "sign", u_off=0.0, out=0.2)
+        mb.wall(o["s"], a, b, 3.0, 5.5, "sign", u_off=o["u"], out=0.2)
         mb.wall(o["s"], b, a, 3.0, 5.5, "paint", out=0.2, tint=(0.5, 0.5, 0.5))
 
     def _mesh_distant(self, mb, o, later):
         c, _, n, h = self.route.frame(o["s"])
-        mb.box(o["s"], c + o["d"] * n, float(h), o["w"], o["depth"], 0.0, o["h"], "distant",
-               u_off=o["u"])
+        mb.box(
+            o["s"],
+            c + o["d"] * n,
+            float(h),
+            o["w"],
+            o["depth"],
+            0.0,
+            o["h"],
+            "distant",
+            u_off=o["u"],
+        )
 
 
 def vehicle(mb: MeshBuilder, s, centre_xy, heading, length, width, height, layer, tint):
     """A box vehicle: body with wheels suggested by a dark skirt."""
-    mb.box(s, centre_xy, heading, length, width, 0.5, height, layer, tint=tint,
-           roof_layer="paint")
-    mb.box(s, centre_xy, heading, length * 0.9, width * 0.9, 0.0, 0.5, "paint",
-           tint=(0.1, 0.1, 0.1))
+    mb.box(s, centre_xy, heading, length, width, 0.5, height, layer, tint=tint, roof_layer="paint")
+    mb.box(
+        s, centre_xy, heading, length * 0.9, width * 0.9, 0.0, 0.5, "paint", tint=(0.1, 0.1, 0.1)
+    )
 
 
 def _plane(lo, hi, z, layer):

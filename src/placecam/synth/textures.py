@@ -11,6 +11,8 @@ repetitive windows) give few or ambiguous ones.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter, ImageFont
 
@@ -44,24 +46,64 @@ LAYERS: dict[str, tuple[float, float]] = {
     "marking": (1.0, 1.0),
     "paving": (4.0, 4.0),
     "campus": (36.0, 18.0),
+    "noise": (1.0, 1.0),  # grey stains, sampled in world coordinates by the shader
 }
 LAYER_INDEX = {name: i for i, name in enumerate(LAYERS)}
 FACADE_LAYERS = ["facade_a", "facade_b", "facade_c", "facade_d"]
 
 _WORDS = [
-    "CAFE", "BAKERY", "PHARMACY", "BOOKS", "HARDWARE", "DINER", "BANK", "FLOWERS", "SHOES",
-    "PIZZA", "TAILOR", "MARKET", "DENTIST", "OPTICIAN", "LAUNDRY", "GROCERY", "HOTEL", "BAR",
-    "NOODLES", "TOYS", "MUSIC", "GYM", "TAXES", "CYCLES", "POST", "DELI", "SALON", "PAWN",
+    "CAFE",
+    "BAKERY",
+    "PHARMACY",
+    "BOOKS",
+    "HARDWARE",
+    "DINER",
+    "BANK",
+    "FLOWERS",
+    "SHOES",
+    "PIZZA",
+    "TAILOR",
+    "MARKET",
+    "DENTIST",
+    "OPTICIAN",
+    "LAUNDRY",
+    "GROCERY",
+    "HOTEL",
+    "BAR",
+    "NOODLES",
+    "TOYS",
+    "MUSIC",
+    "GYM",
+    "TAXES",
+    "CYCLES",
+    "POST",
+    "DELI",
+    "SALON",
+    "PAWN",
 ]
-_SIGN_WORDS = ["EXIT", "NORTH", "SOUTH", "AIRPORT", "DOWNTOWN", "CENTER", "MAIN ST",
-               "UNIVERSITY", "I-94", "US-12", "ANN ARBOR", "DETROIT", "DEARBORN", "LANSING"]
+_SIGN_WORDS = [
+    "EXIT",
+    "NORTH",
+    "SOUTH",
+    "AIRPORT",
+    "DOWNTOWN",
+    "CENTER",
+    "MAIN ST",
+    "UNIVERSITY",
+    "I-94",
+    "US-12",
+    "ANN ARBOR",
+    "DETROIT",
+    "DEARBORN",
+    "LANSING",
+]
 
 
 def _font(size: int) -> ImageFont.ImageFont:
     return ImageFont.load_default(size=size)
 
 
-def _noise(rng: np.random.Generator, n: int, scales=(4, 16, 64, 256), amps=(1, .5, .25, .125)):
+def _noise(rng: np.random.Generator, n: int, scales=(4, 16, 64, 256), amps=(1, 0.5, 0.25, 0.125)):
     """Multi-octave value noise in [-1, 1] approx, [n x n] float32."""
     out = np.zeros((n, n), np.float32)
     for s, a in zip(scales, amps, strict=True):
@@ -88,8 +130,12 @@ def _asphalt(rng, n):
 
 
 def _grass(rng, n):
-    v = 0.12 * _noise(rng, n, (4, 16, 128), (1, 0.6, 0.4))
-    rgb = _rgb((92, 118, 60), v)
+    """Meadow: low-contrast patches, clumps and a few dry spots (poor, but not blank)."""
+    v = 0.14 * _noise(rng, n, (4, 16, 128), (1, 0.6, 0.4))
+    clumps = 0.18 * _noise(rng, n, (256, 1024), (1, 0.7))
+    dry = (_noise(rng, n, (32, 128), (1, 0.5)) > 0.9) * 0.35
+    rgb = _rgb((92, 118, 60), v + clumps)
+    rgb = rgb * (1 - dry[..., None]) + dry[..., None] * np.array([150, 130, 90], np.float32)
     return _to_rgba(rgb)
 
 
@@ -113,7 +159,7 @@ def _brick(rng, n, base=(150, 72, 52)):
         for c in range(-1, cols + 1):
             x0 = c * bw + off
             shade = col * rng.uniform(0.75, 1.2)
-            img[r * bh + 2:(r + 1) * bh, max(x0 + 2, 0):max(min(x0 + bw, n), 0)] = shade
+            img[r * bh + 2 : (r + 1) * bh, max(x0 + 2, 0) : max(min(x0 + bw, n), 0)] = shade
     mortar = img.sum(-1) == 0
     img[mortar] = (190, 185, 175)
     img *= 1 + 0.08 * _noise(rng, n, (32, 256), (1, 1))[..., None]
@@ -215,8 +261,10 @@ def _shopfront(rng, n):
         for _ in range(int(rng.integers(2, 6))):  # goods in the window
             gx = x + 8 + int(rng.uniform(0, 0.55 * w))
             gy = int(rng.uniform(0.55, 0.85) * h)
-            d.rectangle([gx, gy, gx + int(rng.uniform(4, 16)), gy + int(rng.uniform(4, 14))],
-                        fill=tuple(int(v) for v in rng.integers(0, 255, 3)))
+            d.rectangle(
+                [gx, gy, gx + int(rng.uniform(4, 16)), gy + int(rng.uniform(4, 14))],
+                fill=tuple(int(v) for v in rng.integers(0, 255, 3)),
+            )
         d.rectangle([x + int(0.72 * w), int(0.4 * h), x + w - 6, h], fill=(50, 35, 25))
         x += w
     return _to_rgba(np.asarray(strip.resize((n, n), Image.BILINEAR), np.float32))
@@ -294,7 +342,9 @@ def _barrier(rng, n):
 
 
 def _truck(rng, n):
-    img = Image.fromarray(_rgb((225, 225, 222), 0.015 * _noise(rng, n, (8,), (1,))).astype(np.uint8))
+    img = Image.fromarray(
+        _rgb((225, 225, 222), 0.015 * _noise(rng, n, (8,), (1,))).astype(np.uint8)
+    )
     d = ImageDraw.Draw(img)
     d.text((int(0.05 * n), int(0.35 * n)), "FREIGHT", fill=(180, 40, 40), font=_font(n // 14))
     return _to_rgba(np.asarray(img, np.float32))
@@ -310,8 +360,9 @@ def _sign(rng, n):
     d.rectangle([8, 8, n - 8, n - 8], outline=(240, 240, 240), width=10)
     for i in range(3):
         w = _SIGN_WORDS[int(rng.integers(len(_SIGN_WORDS)))]
-        d.text((int(0.08 * n), int((0.1 + 0.28 * i) * n)), w, fill=(245, 245, 245),
-               font=_font(n // 6))
+        d.text(
+            (int(0.08 * n), int((0.1 + 0.28 * i) * n)), w, fill=(245, 245, 245), font=_font(n // 6)
+        )
     return _to_rgba(np.asarray(img.resize((n, n)), np.float32))
 
 
@@ -357,30 +408,59 @@ def _campus(rng, n):
             w = int(rng.uniform(1.2, 2.5) * px)
             _windows(d, rng, n, x, y, w, int(2.0 * pv))
             x += w + int(rng.uniform(1.0, 4.0) * px)
-    d.text((int(0.3 * n), int(0.93 * n)), "HALL OF ENGINEERING", fill=(230, 220, 200),
-           font=_font(n // 30))
+    d.text(
+        (int(0.3 * n), int(0.93 * n)),
+        "HALL OF ENGINEERING",
+        fill=(230, 220, 200),
+        font=_font(n // 30),
+    )
     return _to_rgba(np.asarray(img, np.float32))
 
 
 _MAKERS = {
-    "asphalt": _asphalt, "grass": _grass, "gravel": _gravel, "concrete": _concrete,
+    "asphalt": _asphalt,
+    "grass": _grass,
+    "gravel": _gravel,
+    "concrete": _concrete,
     "brick": _brick,
     "facade_a": lambda r, n: _facade(r, n, (176, 160, 140)),
     "facade_b": lambda r, n: _facade(r, n, (120, 128, 140), floor_m=3.8),
     "facade_c": lambda r, n: _facade(r, n, (200, 190, 160), floor_m=3.0),
     "facade_d": lambda r, n: _facade(r, n, (150, 100, 80), floor_m=3.5),
-    "shopfront": _shopfront, "facade_repetitive": _repetitive, "foliage": _foliage,
-    "bark": _bark, "hedge": _hedge, "siding": _siding, "roof": _roof,
-    "corrugated": _corrugated, "fence": _fence, "barrier": _barrier, "truck": _truck,
-    "paint": _paint, "sign": _sign, "distant": _distant, "marking": _marking,
-    "paving": _paving, "campus": _campus,
+    "shopfront": _shopfront,
+    "facade_repetitive": _repetitive,
+    "foliage": _foliage,
+    "bark": _bark,
+    "hedge": _hedge,
+    "siding": _siding,
+    "roof": _roof,
+    "corrugated": _corrugated,
+    "fence": _fence,
+    "barrier": _barrier,
+    "truck": _truck,
+    "paint": _paint,
+    "sign": _sign,
+    "distant": _distant,
+    "marking": _marking,
+    "paving": _paving,
+    "campus": _campus,
+    "noise": lambda r, n: _to_rgba(
+        np.repeat(
+            (127.5 + 110 * _noise(r, n, (16, 64, 256, 1024), (1, 0.8, 0.6, 0.5)))[..., None], 3, 2
+        )
+    ),
 }
 
 
+@functools.lru_cache(maxsize=2)
 def make_textures(seed: int, size: int = TEX_SIZE) -> np.ndarray:
-    """All layers as one array [L x size x size x 4] uint8 (row 0 = top of the image)."""
+    """All layers as one array [L x size x size x 4] uint8 (row 0 = top of the image).
+
+    Cached per process (read-only array): the layers depend on the seed only.
+    """
     out = np.empty((len(LAYERS), size, size, 4), np.uint8)
     for i, name in enumerate(LAYERS):
         rng = np.random.default_rng([seed, 7919, i])
         out[i] = _MAKERS[name](rng, size)
+    out.flags.writeable = False
     return out

@@ -1,0 +1,21 @@
+"""The synthetic multi-camera driving world: placecam's embedded default dataset.
+
+A procedural route through five environment types (highway, airport, urban, university,
+suburban) is driven four times by a car with four cameras (FL, FR, SL, SR); every image is
+rendered (moderngl, headless EGL) and each traverse is written as a kapture dataset.
+
+    from placecam.synth import generate
+    paths = generate("out", scenario="tiny", seed=0)   # {"mapping": Path, ...}
+
+Modules: ``textures`` (procedural texture layers), ``environments`` (the five types),
+``route`` (centreline), ``scene`` (layout and geometry), ``mesh`` (triangles), ``rig``
+(cameras and calibration), ``conditions`` (lighting, season, weather, sensor), ``traverses``
+(trajectories, GNSS, traffic), ``render`` (the rasterizer), ``writer`` (``generate``),
+``scenarios`` (tiny, demo, paper), ``contact`` (contact sheet), ``check`` (a reference SIFT
+localization for calibration and tests).
+"""
+
+from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario
+from .writer import build, generate
+
+__all__ = ["ALL_TRAVERSES", "SCENARIOS", "Scenario", "build", "generate"]

@@ -1,0 +1,263 @@
+"""Trajectories of the drives: frames every ~1 m, speed, lanes, body motion, GNSS, traffic.
+
+Everything here is drawn from generators seeded by (seed, traverse), so a traverse is the
+same whatever else is generated. Magnitudes (documented in docs/synth.md):
+
+* frame spacing 1 m along the route, +/-5 % trigger jitter; speed per environment with
+  +/-15 % slow variation (sets timestamps and motion blur);
+* lane: each traverse picks its lane per log (multi-lane roads) plus a per-traverse offset
+  of +/-0.8 m and a 0.25 m slow lateral wander; lane changes take ~40 m;
+* body motion: yaw 0.3 deg, pitch 0.3 deg, roll 0.3 deg, height 2 cm (slow AR(1));
+* mapping poses written with lidar-SLAM-like error: 3 cm per horizontal axis, 2 cm vertical,
+  0.1 deg yaw, 0.05 deg pitch/roll, correlated over ~30 m; training/query poses are exact;
+* GNSS prior: correlated error (sigma ``gnss_sigma_m`` per axis, ~50 m correlation) plus
+  0.3 m white noise; dropouts of 10-60 frames at a per-environment rate;
+* traffic: vehicles in the adjacent lanes overtaking, being overtaken or oncoming, different
+  in every traverse.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import Pose
+from .environments import ENVIRONMENTS
+from .rig import RIG_HEIGHT_M
+from .scene import World
+
+SLAM_POS_SIGMA_M = (0.03, 0.03, 0.02)
+SLAM_ROT_SIGMA_DEG = (0.05, 0.05, 0.1)  # roll, pitch, yaw
+TRAVERSE_INDEX = {"mapping": 0, "training": 1, "query": 2, "query_timegap": 3}
+
+
+@dataclass
+class TraversePlan:
+    name: str
+    s: np.ndarray  # [N] along the centreline
+    d: np.ndarray  # [N] lateral offset (left +)
+    timestamps: np.ndarray  # [N] int, microseconds
+    speed: np.ndarray  # [N] m/s
+    rig_from_world: list[Pose]  # true
+    written_rig_from_world: list[Pose]  # what trajectories.txt holds
+    velocity: np.ndarray  # [N x 3] world m/s
+    gnss: np.ndarray  # [N x 3], NaN = dropout
+    vehicles: list[dict] = field(default_factory=list)
+    dropouts: list[dict] = field(default_factory=list)
+    lanes: list[dict] = field(default_factory=list)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([p.center for p in self.rig_from_world])
+
+    def cumulative_distance(self) -> np.ndarray:
+        p = self.positions
+        return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def _ar1(rng, n, sigma, corr):
+    x = np.empty(n)
+    v = rng.normal(0, sigma)
+    a = np.sqrt(1 - corr**2)
+    w = rng.normal(0, sigma, n)
+    for i in range(n):
+        v = corr * v + a * w[i]
+        x[i] = v
+    return x
+
+
+def _smooth_steps(s, s_change, values, ramp=40.0):
+    """Piecewise-constant ``values`` switching at ``s_change`` with a smooth ~ramp m blend."""
+    out = np.full_like(s, values[0], dtype=np.float64)
+    for sc, v0, v1 in zip(s_change, values[:-1], values[1:], strict=True):
+        x = np.clip((s - sc) / ramp + 0.5, 0, 1)
+        x = x * x * (3 - 2 * x)
+        out += (v1 - v0) * x
+    return out
+
+
+def plan_traverse(
+    world: World, name: str, seed: int, s_range: tuple[float, float], gnss_sigma_m: float = 2.0
+) -> TraversePlan:
+    rng = np.random.default_rng([seed, 10, TRAVERSE_INDEX.get(name, 9)])
+    s0, s1 = s_range
+    start = s0 + rng.uniform(0, 1.0)
+    n = int(np.floor(s1 - start)) + 1
+    s = start + np.arange(n) + np.concatenate([[0], rng.uniform(-0.05, 0.05, n - 1)])
+    envs = world.env_at(s)
+    # lanes: one choice per log (and a mid-log change on multi-lane roads, sometimes)
+    change_s, lane_vals, lanes = [], [], []
+    for lg in world.logs:
+        env = ENVIRONMENTS[lg.env]
+        pts = [max(lg.s0, s0)]
+        if env.lanes > 1 and rng.random() < 0.5:
+            pts.append(float(rng.uniform(lg.s0, lg.s1)))
+        for p in pts:
+            k = int(rng.integers(env.lanes))
+            d = -(env.median / 2 + (k + 0.5) * env.lane_w)
+            if lane_vals:
+                change_s.append(p)
+            lane_vals.append(d)
+            lanes.append({"from_s_m": round(p, 2), "lane_index": k, "centre_d_m": round(d, 3)})
+    d_lane = _smooth_steps(s, change_s, lane_vals)
+    bias = rng.uniform(-0.8, 0.8)
+    wander = _ar1(rng, n, 0.25, 0.97)
+    d = d_lane + bias + wander
+    # keep inside the carriageway
+    half = np.array([e.median / 2 + e.lanes * e.lane_w for e in envs])
+    med = np.array([e.median / 2 for e in envs])
+    d = np.clip(d, -(half - 1.0), -(med + 0.9))
+    # speed and timestamps
+    v_env = np.array([e.speed_mps for e in envs])
+    v_env = np.convolve(np.pad(v_env, 25, mode="edge"), np.ones(51) / 51, mode="valid")
+    speed = v_env * np.clip(1 + _ar1(rng, n, 0.15, 0.98), 0.5, 1.3)
+    ds = np.diff(s, prepend=s[0])
+    t = np.cumsum(ds / speed)
+    timestamps = (np.round(t * 1e6)).astype(np.int64) + 1_000_000 * (
+        1 + TRAVERSE_INDEX.get(name, 9)
+    )
+    # body pose
+    c, tan, nrm, h = world.route.frame(s)
+    xy = c + d[:, None] * nrm
+    dd = np.gradient(d, s)
+    yaw = h + np.arctan(dd) + np.radians(_ar1(rng, n, 0.3, 0.9))
+    pitch = np.radians(_ar1(rng, n, 0.3, 0.9))
+    roll = np.radians(_ar1(rng, n, 0.3, 0.9))
+    z = RIG_HEIGHT_M + _ar1(rng, n, 0.02, 0.9)
+    pos = np.c_[xy, z]
+    true, velocity = [], np.empty((n, 3))
+    for i in range(n):
+        R = _rpy(roll[i], pitch[i], yaw[i])  # world_from_rig
+        true.append(Pose.from_Rt(R.T, -R.T @ pos[i]))
+        velocity[i] = np.r_[np.cos(yaw[i]), np.sin(yaw[i]), 0.0] * speed[i]
+    written = true
+    if name == "mapping":
+        written = _slam_error(rng, true, pos, roll, pitch, yaw, s)
+    gnss, dropouts = _gnss(rng, pos, s, envs, gnss_sigma_m, timestamps)
+    plan = TraversePlan(
+        name, s, d, timestamps, speed, true, written, velocity, gnss, dropouts=dropouts, lanes=lanes
+    )
+    plan.vehicles = _traffic(rng, world, plan)
+    return plan
+
+
+def _rpy(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = (
+        np.cos(roll),
+        np.sin(roll),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(yaw),
+        np.sin(yaw),
+    )
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    # pitch up = nose up: rotation about the rig's y (left) axis by -pitch
+    Ry = np.array([[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]])
+    return Rz @ Ry @ Rx
+
+
+def _slam_error(rng, true, pos, roll, pitch, yaw, s):
+    n = len(true)
+    corr = np.exp(-1.0 / 30.0)
+    e_pos = np.stack([_ar1(rng, n, sg, corr) for sg in SLAM_POS_SIGMA_M], 1)
+    e_rot = np.stack([np.radians(_ar1(rng, n, sg, corr)) for sg in SLAM_ROT_SIGMA_DEG], 1)
+    out = []
+    for i in range(n):
+        R = _rpy(roll[i] + e_rot[i, 0], pitch[i] + e_rot[i, 1], yaw[i] + e_rot[i, 2])
+        p = pos[i] + e_pos[i]
+        out.append(Pose.from_Rt(R.T, -R.T @ p))
+    return out
+
+
+def _gnss(rng, pos, s, envs, sigma, timestamps):
+    n = len(pos)
+    corr = np.exp(-1.0 / 50.0)
+    err = np.stack([_ar1(rng, n, sigma, corr) for _ in range(3)], 1)
+    err[:, 2] *= 0.5
+    g = pos + err + rng.normal(0, 0.3, (n, 3))
+    dropouts = []
+    i = 0
+    while i < n:
+        rate = envs[i].gnss_dropout_per_km / 1000.0
+        if rng.random() < rate:
+            k = int(rng.integers(10, 61))
+            g[i : i + k] = np.nan
+            dropouts.append(
+                {
+                    "from_timestamp": int(timestamps[i]),
+                    "to_timestamp": int(timestamps[min(i + k, n) - 1]),
+                    "s_m": round(float(s[i]), 2),
+                    "frames": int(min(k, n - i)),
+                }
+            )
+            i += k
+        i += 1
+    return g, dropouts
+
+
+def _traffic(rng, world: World, plan: TraversePlan) -> list[dict]:
+    """Vehicles driving near the ego vehicle: a different set in every traverse."""
+    out = []
+    s, t = plan.s, plan.timestamps / 1e6
+    i = 0
+    n = len(s)
+    while i < n:
+        env = world.env_at(s[i])[0]
+        if rng.random() < env.traffic_per_km / 1000.0:
+            kind = rng.choice(["car", "van", "truck", "bus"], p=[0.5, 0.2, 0.2, 0.1])
+            length, width, height = {
+                "car": (4.6, 1.8, 1.5),
+                "van": (5.5, 2.0, 2.4),
+                "truck": (11.0, 2.5, 3.8),
+                "bus": (12.0, 2.5, 3.2),
+            }[kind]
+            ego_d = plan.d[i]
+            opts = []
+            for k in range(env.lanes):
+                dl = -(env.median / 2 + (k + 0.5) * env.lane_w)
+                if abs(dl - ego_d) > 2.2:
+                    opts.append(("same", dl))
+            opts.append(("oncoming", env.median / 2 + 0.5 * env.lane_w))
+            direction, lane_d = opts[int(rng.integers(len(opts)))]
+            if direction == "same":
+                rel0 = float(rng.uniform(-25, 25))
+                vrel = float(rng.choice([-1, 1]) * rng.uniform(0.5, 3.0))
+            else:
+                rel0 = float(rng.uniform(40, 120))
+                vrel = -2.0 * float(plan.speed[i])
+            out.append(
+                {
+                    "kind": str(kind),
+                    "direction": direction,
+                    "d_m": round(float(lane_d), 3),
+                    "frame": i,
+                    "t0_s": float(t[i]),
+                    "rel0_m": rel0,
+                    "vrel_mps": vrel,
+                    "length_m": length,
+                    "width_m": width,
+                    "height_m": height,
+                    "tint": [float(v) for v in rng.uniform(0.15, 1.0, 3)],
+                    "timestamp": int(plan.timestamps[i]),
+                    "s_m": round(float(s[i]), 2),
+                }
+            )
+            i += 40
+        i += 1
+    return out
+
+
+def vehicles_at(plan: TraversePlan, i: int, world: World):
+    """(s, d, heading offset, vehicle dict) of the traffic around frame ``i``."""
+    t = plan.timestamps[i] / 1e6
+    out = []
+    for v in plan.vehicles:
+        if v["frame"] > i:
+            continue
+        rel = v["rel0_m"] + v["vrel_mps"] * (t - v["t0_s"])
+        if abs(rel) > 150 or i - v["frame"] > 400:
+            continue
+        out.append((plan.s[i] + rel, v["d_m"], 0.0 if v["direction"] == "same" else np.pi, v))
+    return out

@@ -1,0 +1,377 @@
+"""``generate``: build the world, drive it, render every camera, write kapture + scene.json.
+
+Output layout::
+
+    OUT/mapping/ OUT/training/ OUT/query/ OUT/query_timegap/   kapture datasets
+    OUT/scene.json      logs, slices, true rig extrinsics, where every effect was placed
+    OUT/logs.csv        log, env, s_start_m, s_end_m along the training traverse
+    OUT/truth/mapping_trajectories.txt   the mapping traverse's true rig poses
+
+Images are written atomically and skipped when already there, so a killed run resumes.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..dataset import Frame, Traverse
+from ..errors import InputError
+from ..fileio import write_json, write_table
+from ..kapture_io import write_trajectories, write_traverse
+from .conditions import CAMERA_GAIN_SIGMA, CONDITIONS, JPEG_QUALITY, exposure_series
+from .mesh import MeshBuilder
+from .rig import CALIB_POS_SIGMA_M, CALIB_ROT_SIGMA_DEG, CAMERA_NAMES, RIG_ID, make_rig
+from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario
+from .scene import CHUNK_M, MARGIN_BEFORE, World, vehicle
+from .traverses import (
+    SLAM_POS_SIGMA_M,
+    SLAM_ROT_SIGMA_DEG,
+    TRAVERSE_INDEX,
+    TraversePlan,
+    plan_traverse,
+    vehicles_at,
+)
+
+log = logging.getLogger(__name__)
+
+MAPPING_MARGIN_M = 20.0  # the mapping drive starts and ends this far beyond the route
+EPOCH = {"mapping": "2017", "training": "2017", "query": "2017", "query_timegap": "2022"}
+FORMAT_VERSION = 1
+
+
+def build(
+    scenario: str | Scenario = "demo",
+    seed: int = 0,
+    length_m: float | None = None,
+    gnss_sigma_m: float = 2.0,
+):
+    """The world, the rig and the plans of all four traverses (no rendering)."""
+    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    if isinstance(scenario, str) and scenario not in SCENARIOS:
+        raise InputError(f"unknown scenario {scenario!r}; known: {sorted(SCENARIOS)}")
+    if length_m is not None and not (10.0 <= float(length_m) <= 20000.0):
+        raise InputError(f"--length-m must be between 10 and 20000, got {length_m}")
+    sc = sc.scaled(length_m)
+    world = World.generate(seed, list(sc.logs), sc.layout)
+    L = world.length
+    plans = {}
+    for name in ALL_TRAVERSES:
+        if name == "mapping":
+            rng_s = (-MAPPING_MARGIN_M, L + MAPPING_MARGIN_M)
+        elif name == "query_timegap" and sc.timegap_range is not None:
+            rng_s = sc.timegap_range
+        else:
+            rng_s = (0.0, L)
+        plans[name] = plan_traverse(world, name, seed, rng_s, gnss_sigma_m)
+    return sc, world, plans
+
+
+def generate(
+    out_dir: str | Path,
+    scenario: str = "demo",
+    seed: int = 0,
+    length_m: float | None = None,
+    size: tuple[int, int] | None = None,
+    traverses: list[str] | tuple[str, ...] | None = None,
+    progress: bool = True,
+    gnss_sigma_m: float = 2.0,
+) -> dict[str, Path]:
+    """Generate the synthetic dataset; returns traverse name -> kapture folder.
+
+    ``size`` defaults to the scenario's (640x480 for tiny and demo); ``traverses`` to the
+    scenario's list. The same arguments give the same bytes.
+    """
+    out = Path(out_dir)
+    sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
+    width, height = size or sc.size
+    names = list(traverses or sc.traverses)
+    for n in names:
+        if n not in ALL_TRAVERSES:
+            raise InputError(f"unknown traverse {n!r}; known: {list(ALL_TRAVERSES)}")
+    rig = make_rig(seed, width, height)
+    out.mkdir(parents=True, exist_ok=True)
+    desc = scene_description(sc, seed, world, rig, plans, names, (width, height), gnss_sigma_m)
+    desc["length_m_argument"] = None if length_m is None else float(length_m)
+    write_json(out / "scene.json", desc)
+    write_table(logs_table(world, plans["training"]), out / "logs.csv")
+    write_trajectories(
+        {
+            (int(ts), RIG_ID): p
+            for ts, p in zip(
+                plans["mapping"].timestamps, plans["mapping"].rig_from_world, strict=True
+            )
+        },
+        out / "truth" / "mapping_trajectories.txt",
+    )
+    result: dict[str, Path] = {}
+    renderer = None
+    current_epoch = None
+    try:
+        for name in names:
+            plan = plans[name]
+            path = out / name
+            todo = _missing_images(path, plan)
+            if todo:
+                if renderer is None:
+                    from .render import Renderer
+                    from .textures import make_textures
+
+                    renderer = Renderer(width, height, make_textures(seed))
+                if current_epoch != EPOCH[name]:
+                    opaque, alpha = world.mesh(EPOCH[name])
+                    renderer.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
+                    current_epoch = EPOCH[name]
+                _render_traverse(renderer, world, rig, plan, name, path, todo, seed, progress)
+            _write_kapture(path, rig, plan, name)
+            result[name] = path
+    finally:
+        if renderer is not None:
+            renderer.release()
+    return result
+
+
+def image_name(camera: str, i: int) -> str:
+    return f"{camera}/{i:06d}.jpg"
+
+
+def _missing_images(path: Path, plan: TraversePlan) -> list[int]:
+    root = path / "sensors" / "records_data"
+    return [
+        i
+        for i in range(len(plan.s))
+        if not all((root / image_name(c, i)).exists() for c in CAMERA_NAMES)
+    ]
+
+
+def _render_traverse(renderer, world, rig, plan, name, path, todo, seed, progress):
+    from tqdm import tqdm
+
+    cond = CONDITIONS[name]
+    root = path / "sensors" / "records_data"
+    for c in CAMERA_NAMES:
+        (root / c).mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng([seed, 20, TRAVERSE_INDEX[name]])
+    gain = exposure_series(rng, len(plan.s))
+    cam_gain = {c: float(np.exp(rng.normal(0, CAMERA_GAIN_SIGMA))) for c in CAMERA_NAMES}
+    t_start = time.perf_counter()
+    pool = ThreadPoolExecutor(max_workers=2)
+    pending = []
+    bar = tqdm(todo, desc=f"render {name}", unit="frame", disable=not progress, leave=False)
+    try:
+        for i in bar:
+            renderer.set_dynamic(_traffic_vertices(world, plan, i))
+            rig_from_world = plan.rig_from_world[i]
+            for c in CAMERA_NAMES:
+                P = rig.true_cam_from_rig[c] * rig_from_world
+                K = rig.cameras[c].params
+                blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
+                cc = dict(cond, exposure=cond["exposure"] * gain[i] * cam_gain[c])
+                img_seed = (
+                    seed * 1_000_003
+                    + TRAVERSE_INDEX[name] * 100_019
+                    + i * 7
+                    + CAMERA_NAMES.index(c)
+                ) & 0xFFFFFFFF
+                img = renderer.render(P.R, P.tvec, K, float(plan.s[i]), cc, blur, img_seed)
+                pending.append(pool.submit(_save_jpeg, img, root / image_name(c, i)))
+            if len(pending) > 64:
+                for f in pending[:32]:
+                    f.result()
+                pending = pending[32:]
+        for f in pending:
+            f.result()
+    finally:
+        pool.shutdown(wait=True)
+        bar.close()
+    dt = time.perf_counter() - t_start
+    log.info(
+        "%s: rendered %d images in %.1f s (%.1f images/s)",
+        name,
+        4 * len(todo),
+        dt,
+        4 * len(todo) / max(dt, 1e-9),
+    )
+
+
+def _save_jpeg(img: np.ndarray, path: Path) -> None:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(img).save(
+        buf, format="JPEG", quality=JPEG_QUALITY, subsampling=0, optimize=False
+    )
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def _traffic_vertices(world: World, plan: TraversePlan, i: int):
+    items = vehicles_at(plan, i, world)
+    if not items:
+        return None
+    mb = MeshBuilder(1e9, -1e9)
+    for s, d, dh, v in items:
+        c, _, n, h = world.route.frame(s)
+        vehicle(
+            mb,
+            0.0,
+            c + d * n,
+            float(h) + dh,
+            v["length_m"],
+            v["width_m"],
+            v["height_m"],
+            "paint",
+            tuple(v["tint"]),
+        )
+    verts, _, _ = mb.build()
+    return verts
+
+
+def _write_kapture(path: Path, rig, plan: TraversePlan, name: str) -> None:
+    frames = []
+    for i, ts in enumerate(plan.timestamps):
+        g = plan.gnss[i]
+        frames.append(
+            Frame(
+                timestamp=int(ts),
+                images={c: image_name(c, i) for c in CAMERA_NAMES},
+                rig_from_world=plan.written_rig_from_world[i],
+                gnss=None if not np.isfinite(g).all() else g.copy(),
+            )
+        )
+    trav = Traverse(
+        name=name,
+        root=path,
+        cameras=rig.cameras,
+        frames=frames,
+        cam_from_rig=rig.calib_cam_from_rig,
+        rig_id=RIG_ID,
+    )
+    write_traverse(trav, path)
+
+
+def logs_table(world: World, training: TraversePlan) -> pd.DataFrame:
+    """Each log's extent as distance along the training traverse's own trajectory."""
+    dist = training.cumulative_distance()
+    rows = []
+    for lg in world.logs:
+        idx = np.nonzero((training.s >= lg.s0) & (training.s < lg.s1))[0]
+        if len(idx) == 0:
+            continue
+        a = dist[idx[0] - 1] if idx[0] > 0 else 0.0
+        # a log ends where the next begins: halfway between its last frame and the next one
+        b = dist[idx[-1]] if idx[-1] == len(dist) - 1 else 0.5 * (dist[idx[-1]] + dist[idx[-1] + 1])
+        a = 0.0 if idx[0] == 0 else 0.5 * (a + dist[idx[0]])
+        rows.append(
+            {
+                "log": lg.name,
+                "env": lg.env,
+                "s_start_m": round(float(a), 3),
+                "s_end_m": round(float(b), 3),
+            }
+        )
+    return pd.DataFrame(rows, columns=["log", "env", "s_start_m", "s_end_m"])
+
+
+def _pose_json(p):
+    return {
+        "qw_qx_qy_qz": [round(float(v), 9) for v in p.qvec],
+        "t": [round(float(v), 9) for v in p.tvec],
+    }
+
+
+def scene_description(sc: Scenario, seed, world: World, rig, plans, names, size, gnss_sigma):
+    slices = []
+    for lg in world.logs:
+        n = max(1, int(round((lg.s1 - lg.s0) / sc.slice_m)))
+        edges = np.linspace(lg.s0, lg.s1, n + 1)
+        for k in range(n):
+            slices.append(
+                {
+                    "log": lg.name,
+                    "slice": k,
+                    "s_start_m": round(float(edges[k]), 3),
+                    "s_end_m": round(float(edges[k + 1]), 3),
+                }
+            )
+    trav = {}
+    for name, plan in plans.items():
+        trav[name] = {
+            "generated": name in names,
+            "frames": int(len(plan.s)),
+            "conditions": CONDITIONS[name],
+            "epoch": EPOCH[name],
+            "s_range_m": [round(float(plan.s[0]), 3), round(float(plan.s[-1]), 3)],
+            "first_timestamp": int(plan.timestamps[0]),
+            "lanes": plan.lanes,
+            "gnss_dropouts": plan.dropouts,
+            "moving_vehicles": [
+                {k: v for k, v in veh.items() if k not in ("tint",)} for veh in plan.vehicles
+            ],
+            "poses_in_trajectories": "lidar-SLAM-like estimate (see truth/)"
+            if name == "mapping"
+            else "exact ground truth",
+        }
+    return {
+        "format_version": FORMAT_VERSION,
+        "generator": "placecam.synth",
+        "scenario": sc.name,
+        "seed": int(seed),
+        "length_m": world.length,
+        "image_size": list(size),
+        "frames": {
+            "world": "local metric frame: x east, y north, z up, metres; the route starts at "
+            "the origin heading east (+x)",
+            "rig": "x forward, y left, z up; origin on the roof centre line 1.6 m above the road",
+            "camera": "COLMAP/kapture: x right, y down, z forward; PINHOLE fx fy cx cy, pixel "
+            "centres at +0.5",
+            "trajectories": "rig_from_world (kapture device_from_world)",
+            "gnss": "records_gnss.txt x, y, z in the world frame above (not WGS84); a dropout "
+            "is a missing record",
+            "timestamps": "microseconds, shared by the four cameras of a frame",
+        },
+        "route_s": "distance along the route centreline (s); logs.csv gives extents along the "
+        "training traverse instead",
+        "logs": [
+            {"log": lg.name, "env": lg.env, "s_start_m": lg.s0, "s_end_m": lg.s1}
+            for lg in world.logs
+        ],
+        "slices": slices,
+        "rig": {
+            "id": RIG_ID,
+            "cameras": {
+                c: {
+                    "model": "PINHOLE",
+                    "width": size[0],
+                    "height": size[1],
+                    "params": [float(v) for v in rig.cameras[c].params],
+                }
+                for c in CAMERA_NAMES
+            },
+            "true_cam_from_rig": {c: _pose_json(rig.true_cam_from_rig[c]) for c in CAMERA_NAMES},
+            "rigs_txt_cam_from_rig": {
+                c: _pose_json(rig.calib_cam_from_rig[c]) for c in CAMERA_NAMES
+            },
+            "calibration_error_sigma": {
+                "rotation_deg": CALIB_ROT_SIGMA_DEG,
+                "position_m": CALIB_POS_SIGMA_M,
+            },
+        },
+        "mapping_pose_error_sigma": {
+            "position_m_xyz": SLAM_POS_SIGMA_M,
+            "rotation_deg_roll_pitch_yaw": SLAM_ROT_SIGMA_DEG,
+            "correlation_length_m": 30.0,
+        },
+        "gnss_sigma_m": gnss_sigma,
+        "jpeg_quality": JPEG_QUALITY,
+        "effects": world.effects(),
+        "traverses": trav,
+    }

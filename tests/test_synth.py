@@ -1,0 +1,318 @@
+"""The synthetic world: layout, trajectories, rendering, kapture output, SIFT localizability."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from placecam.geometry import Pose, pose_errors
+from placecam.synth import SCENARIOS, build, generate
+from placecam.synth.rig import CAMERA_NAMES
+
+KAPTURE_FILES = [
+    "sensors.txt",
+    "rigs.txt",
+    "trajectories.txt",
+    "records_camera.txt",
+    "records_gnss.txt",
+]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> Path:
+    """All four traverses of a 30 m route (format checks)."""
+    out = tmp_path_factory.mktemp("synth_small")
+    generate(out, "tiny", seed=3, length_m=30, size=(320, 240), progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    """Mapping and query of the tiny scenario (a designed urban street), full resolution."""
+    out = tmp_path_factory.mktemp("synth_tiny")
+    generate(out, "tiny", seed=0, length_m=60, traverses=["mapping", "query"], progress=False)
+    return out
+
+
+# ---------------------------------------------------------------- scenarios, plans (no pixels)
+def test_scenarios_have_the_documented_extent():
+    assert 100 <= SCENARIOS["tiny"].length_m <= 130
+    assert 200 <= SCENARIOS["demo"].length_m <= 300
+    paper = SCENARIOS["paper"]
+    assert [e for _, e, _ in paper.logs] == [
+        "highway",
+        "airport",
+        "urban",
+        "university",
+        "suburban",
+    ]
+    assert all(length >= 2 * paper.slice_m for _, _, length in paper.logs)
+    assert paper.slice_m == 1000
+
+
+def test_plans_have_1m_frames_lane_offsets_and_noisy_gnss_with_dropouts():
+    _, world, plans = build("demo", seed=1, length_m=1500)
+    for name, plan in plans.items():
+        ds = np.diff(plan.s)
+        assert 0.85 < ds.min() and ds.max() < 1.15, name
+        assert np.all(np.diff(plan.timestamps) > 0), name
+    q, m = plans["query"], plans["mapping"]
+    err = q.gnss - q.positions
+    ok = np.isfinite(err).all(1)
+    horiz = np.sqrt(np.mean(err[ok, :2] ** 2))
+    assert 1.0 < horiz < 3.5  # sigma 2 m per axis (correlated)
+    assert sum(len(p.dropouts) for p in plans.values()) >= 1
+    assert (~ok).sum() > 0
+    # lateral offset between traverses at the same place varies by metres, not centimetres
+    d_m = np.interp(q.s, m.s, m.d)
+    diff = np.abs(q.d - d_m)
+    assert diff.max() > 1.0 and np.median(diff) < 4.0
+
+
+def test_mapping_poses_carry_centimetre_slam_error_and_others_are_exact():
+    _, _, plans = build("tiny", seed=0)
+    m = plans["mapping"]
+    t_err = [
+        np.linalg.norm(a.center - b.center)
+        for a, b in zip(m.rig_from_world, m.written_rig_from_world)
+    ]
+    assert 0.01 < np.median(t_err) < 0.10
+    q = plans["query"]
+    assert all(a is b for a, b in zip(q.rig_from_world, q.written_rig_from_world))
+
+
+def test_same_layout_for_every_traverse_and_timegap_changes_some_facades():
+    _, world, _ = build("demo", seed=0)
+    eff = world.effects()
+    assert len(eff["timegap_changed_facades"]) > 0
+    kinds = {s["kind"] for s in eff["roadside_segments"]}
+    assert {"facade", "blank", "field"} <= kinds or {"facade", "field"} <= kinds
+    (o17, a17), (o22, a22) = world.mesh("2017"), world.mesh("2022")
+    assert len(a22[0]) < len(a17[0])  # some trees felled (foliage is alpha-tested) ...
+    assert 0 < len(o17[0]) - len(o22[0]) < 0.1 * len(o17[0])  # ... with their trunks
+    layers17 = np.bincount(o17[0][:, 8].astype(int), minlength=32)
+    layers22 = np.bincount(o22[0][:, 8].astype(int), minlength=32)
+    assert np.abs(layers17 - layers22).sum() > 100  # facades re-clad with other layers
+
+
+# ---------------------------------------------------------------- renderer
+def test_renderer_projects_a_point_where_the_pinhole_model_says():
+    from placecam.synth.mesh import MeshBuilder
+    from placecam.synth.render import Renderer
+    from placecam.synth.textures import LAYERS
+
+    W, H = 320, 240
+    K = np.array([250.0, 250.0, 160.0, 120.0])
+    r = Renderer(W, H, np.full((len(LAYERS), 8, 8, 4), 255, np.uint8))  # all-white layers
+    mb = MeshBuilder(1000.0, -1000.0)
+    X = np.array([10.0, 1.5312, 0.7731])  # a small white square facing -x, centred at X
+    h = 0.1234
+    mb.quad(
+        0.0,
+        [
+            [X[0], X[1] + h, X[2] - h],
+            [X[0], X[1] - h, X[2] - h],
+            [X[0], X[1] - h, X[2] + h],
+            [X[0], X[1] + h, X[2] + h],
+        ],
+        [[0, 0], [1, 0], [1, 1], [0, 1]],
+        "marking",
+    )
+    mb.parts[10**9] = [np.zeros((0, 14), np.float32)]
+    r.set_scene(mb.build(), mb.build(alpha=True), 1000.0, -1000.0)
+    # camera at the origin looking along +x (right = -y, down = -z)
+    R = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    cond = dict(
+        sun=(0, 0, 1),
+        sun_strength=0.0,
+        ambient=1.0,
+        season=0.0,
+        fog_density=0.0,
+        haze=(0, 0, 0),
+        wet=0.0,
+        exposure=1.0,
+        contrast=1.0,
+        read_noise=0.0,
+        shot_noise=0.0,
+        vignette=0.0,
+        sky_zenith=(0, 0, 0),
+        sky_horizon=(0, 0, 0),
+    )
+    img = r.render(R, np.zeros(3), K, 0.0, cond, np.zeros(3), 0).astype(float).sum(2)
+    r.release()
+    pc = R @ X
+    u, v = K[0] * pc[0] / pc[2] + K[2], K[1] * pc[1] / pc[2] + K[3]
+    half = K[0] * h / pc[2]
+    # COLMAP convention: the centre of pixel (i, j) is at (i + 0.5, j + 0.5); the lit pixels
+    # are exactly those whose centre falls inside the projected square
+    jj, ii = np.mgrid[0:H, 0:W] + 0.5
+    expected = (np.abs(ii - u) < half) & (np.abs(jj - v) < half)
+    assert expected.sum() >= 25
+    assert np.array_equal(img > 300, expected)
+    assert u < K[2] and v < K[3]  # the point is to the left (+y) and above: not mirrored
+
+
+def test_missing_egl_gives_a_clear_error(monkeypatch):
+    import moderngl
+
+    from placecam.synth.render import RendererUnavailable, create_context
+
+    def boom(*a, **k):
+        raise RuntimeError("no EGL display")
+
+    monkeypatch.setattr(moderngl, "create_standalone_context", boom)
+    with pytest.raises(RendererUnavailable, match="EGL"):
+        create_context()
+
+
+# ---------------------------------------------------------------- output format
+def test_kapture_reader_loads_every_traverse(small):
+    import kapture
+    from kapture.io.csv import kapture_from_dir
+
+    for name in ["mapping", "training", "query", "query_timegap"]:
+        kd = kapture_from_dir(str(small / name))
+        cams = {k: s for k, s in kd.sensors.items() if s.sensor_type == "camera"}
+        assert sorted(cams) == sorted(CAMERA_NAMES)
+        assert all(s.camera_type == kapture.CameraType.PINHOLE for s in cams.values())
+        assert list(kd.rigs.keys()) == ["rig"] and sorted(kd.rigs["rig"].keys()) == sorted(
+            CAMERA_NAMES
+        )
+        ts = sorted(kd.records_camera.keys())
+        assert np.all(np.diff(ts) > 0)
+        for t in ts:
+            assert sorted(kd.records_camera[t].keys()) == sorted(CAMERA_NAMES)
+            assert set(kd.trajectories[t].keys()) == {"rig"}
+            for cam, fn in kd.records_camera[t].items():
+                assert fn.startswith(cam + "/") and fn.endswith(".jpg")
+                assert (small / name / "sensors" / "records_data" / fn).is_file()
+        assert set(kd.records_gnss.keys()) <= set(ts)
+
+
+def test_files_follow_the_kapture_text_format(small):
+    ncols = {
+        "sensors.txt": None,
+        "rigs.txt": 9,
+        "trajectories.txt": 9,
+        "records_camera.txt": 3,
+        "records_gnss.txt": 7,
+    }
+    for name in ["mapping", "query"]:
+        for fn in KAPTURE_FILES:
+            lines = (small / name / "sensors" / fn).read_text().splitlines()
+            assert lines[0] == "# kapture format: 1.1", (name, fn)
+            rows = [ln for ln in lines if ln and not ln.startswith("#")]
+            assert rows, (name, fn)
+            for ln in rows:
+                parts = [p.strip() for p in ln.split(",")]
+                if ncols[fn] is not None:
+                    assert len(parts) == ncols[fn], (name, fn, ln)
+        sensors = (small / name / "sensors" / "sensors.txt").read_text()
+        assert "FL, FL, camera, PINHOLE, 320, 240," in sensors
+
+
+def test_gnss_records_are_in_the_pose_frame_near_the_vehicle(small):
+    from placecam.kapture_io import read_traverse
+
+    t = read_traverse(small / "query")
+    g, p = t.gnss_positions(), t.frame_positions()
+    ok = np.isfinite(g).all(1)
+    assert ok.sum() >= len(g) // 2
+    assert np.nanmax(np.linalg.norm(g[ok] - p[ok], axis=1)) < 15.0
+
+
+def test_rigs_txt_is_slightly_off_from_the_true_mounting(small):
+    from placecam.kapture_io import read_traverse
+
+    scene = json.loads((small / "scene.json").read_text())
+    rig = read_traverse(small / "query").cam_from_rig
+    for cam in CAMERA_NAMES:
+        tr = scene["rig"]["true_cam_from_rig"][cam]
+        true = Pose(np.array(tr["qw_qx_qy_qz"]), np.array(tr["t"]))
+        te, re = pose_errors(rig[cam].qvec, rig[cam].tvec, true.qvec, true.tvec)
+        assert 0.0 < re[0] < 0.8 and 0.0 < te[0] < 0.06, cam
+
+
+def test_logs_csv_spans_the_training_trajectory(small):
+    from placecam.kapture_io import read_traverse
+
+    logs = pd.read_csv(small / "logs.csv")
+    assert list(logs.columns) == ["log", "env", "s_start_m", "s_end_m"]
+    p = read_traverse(small / "training").frame_positions()
+    total = np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))
+    assert logs.s_start_m.iloc[0] == 0.0
+    assert abs(logs.s_end_m.iloc[-1] - total) < 1e-3
+    assert np.allclose(logs.s_end_m.iloc[:-1].values, logs.s_start_m.iloc[1:].values)
+
+
+def test_same_arguments_give_identical_bytes_and_a_rerun_renders_nothing(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        generate(
+            out, "tiny", seed=5, length_m=10, size=(128, 96), traverses=["query"], progress=False
+        )
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    assert len(files) > 30
+    for f in files:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    img = a / "query" / "sensors" / "records_data" / "SR" / "000003.jpg"
+    before = img.stat().st_mtime_ns
+    generate(a, "tiny", seed=5, length_m=10, size=(128, 96), traverses=["query"], progress=False)
+    assert img.stat().st_mtime_ns == before
+
+
+def test_cli_synth_writes_a_dataset(tmp_path):
+    from typer.testing import CliRunner
+
+    from placecam.cli import app
+
+    res = CliRunner().invoke(
+        app,
+        [
+            "synth",
+            "--out",
+            str(tmp_path),
+            "--scenario",
+            "tiny",
+            "--length-m",
+            "10",
+            "--size",
+            "160x120",
+            "--traverses",
+            "query",
+            "--no-progress",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "query" / "sensors" / "trajectories.txt").is_file()
+    assert (tmp_path / "scene.json").is_file() and (tmp_path / "logs.csv").is_file()
+
+
+# ---------------------------------------------------------------- localizability (SIFT + PnP)
+@pytest.fixture(scope="module")
+def urban_results(tiny):
+    from placecam.synth.check import evaluate_stretch
+
+    rows = evaluate_stretch(
+        tiny, cameras=("FL", "SL", "SR"), s_range=(4.0, 40.0), query_step=3, margin_m=12.0
+    )
+    return pd.DataFrame(rows)
+
+
+def test_sift_localizes_urban_query_images_with_median_error_below_25cm(urban_results):
+    for cam in ("FL", "SL"):  # the forward view and the camera facing the facades
+        med = urban_results[urban_results.camera == cam].t_err_m.median()
+        assert med < 0.25, (cam, med)
+
+
+def test_camera_facing_open_field_or_blank_wall_gets_far_fewer_inliers(urban_results):
+    # tiny: facades on the left (SL) all along, an open field then a blank wall on the right (SR)
+    sl = urban_results[urban_results.camera == "SL"].set_index("frame").num_inliers
+    sr = urban_results[urban_results.camera == "SR"].set_index("frame").num_inliers
+    assert sl.median() >= 30
+    assert sr.median() <= 0.25 * sl.median()
+    assert (sr < sl).mean() >= 0.9
