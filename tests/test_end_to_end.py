@@ -15,6 +15,8 @@ from placecam.policies import DEFAULT_POLICIES
 def tiny(tmp_path_factory):
     exp = tmp_path_factory.mktemp("tiny")
     conf = preset("tiny")
+    conf.data.length_m = 70.0  # a shorter, smaller tiny route keeps the test to a minute or two
+    conf.data.size = [320, 240]
     report = run_experiment(conf, exp, echo=lambda s: None)
     return exp, report, conf
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
 from .fileio import write_table, write_text
+from .frames import sorted_with_ground_truth
 from .policies import POLICY_NAMES, Choice, PolicyConfig, QueryContext, build_context, run_policies
 from .selection import Selection
 
@@ -89,15 +89,7 @@ def evaluate(
 ) -> Evaluation:
     """Run every policy on the query results and tabulate recall, failures and compute."""
     conf = conf or EvalConfig()
-    frames = frames.sort_values("timestamp").reset_index(drop=True)
-    gt = frames[["x", "y", "z"]].to_numpy(float)
-    bad = ~np.isfinite(gt).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(
-            f"query frame {frames['timestamp'].iloc[i]} has no ground truth: it cannot be evaluated",
-            source, f"row {i}",
-        )
+    frames, gt = sorted_with_ground_truth(frames, source, "query")
     pconf = PolicyConfig(seed=conf.seed, thresholds=list(conf.thresholds))
     ctx = build_context(results, frames, selection, pconf, source)
     names = conf.policies or [n for n in POLICY_NAMES if n != "gpnp" or ctx.has_gpnp.any()]

@@ -54,6 +54,17 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
+def read_json(path: str | Path, what: str = "file"):
+    """Parse a JSON file, with a clear error naming it when it is missing or malformed."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{what} not found", path)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc}", path) from exc
+
+
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:
     """Write a table as parquet (``.parquet``) or CSV (``.csv``), atomically."""
     path = Path(path)

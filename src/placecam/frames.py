@@ -52,3 +52,15 @@ def read_frames(path: str | Path) -> pd.DataFrame:
         i = int(np.flatnonzero(dup.to_numpy())[0])
         raise InputError(f"duplicate timestamp {df['timestamp'].iloc[i]}", path, f"row {i}")
     return df[FRAME_COLUMNS].sort_values("timestamp").reset_index(drop=True)
+
+
+def sorted_with_ground_truth(frames: pd.DataFrame, source: str, what: str) -> tuple[pd.DataFrame, np.ndarray]:
+    """Frames in timestamp order and their ground-truth positions [N x 3]; an error naming the
+    first frame without ground truth (``what`` says which traverse, for the message)."""
+    frames = frames.sort_values("timestamp").reset_index(drop=True)
+    gt = frames[["x", "y", "z"]].to_numpy(float)
+    bad = ~np.isfinite(gt).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{what} frame {frames['timestamp'].iloc[i]} has no ground truth", source, f"row {i}")
+    return frames, gt

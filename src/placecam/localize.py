@@ -346,13 +346,10 @@ def _run_local(job: dict) -> list[dict]:
 
 
 def load_selection(path: str | Path) -> dict:
+    from .fileio import read_json
+
     path = Path(path)
-    if not path.exists():
-        raise InputError("selection file not found", path)
-    try:
-        sel = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"not valid JSON: {exc}", path) from exc
+    sel = read_json(path, "selection file")
     if not sel.get("places"):
         raise InputError("the selection has no places", path)
     for i, p in enumerate(sel["places"]):
@@ -528,11 +525,16 @@ def main(
         place_idx = np.full(len(priors), -1)
         if ok.any():
             place_idx[ok] = assign_places(sel, priors[ok])
-        chosen = [sel["places"][i]["chosen_camera"] if i >= 0 else None for i in place_idx]
-        n_none = sum(c is None for c in chosen)
-        if n_none:
-            log.warning("%s: %d frames have no place (prior missing or off the route): they get "
-                        "no row in deploy mode", query_dir, n_none)
+        # A frame without a place (prior missing or off the route) uses the route-wide static
+        # camera of a placecam selection, as the evaluation's policies do; a minimal selection
+        # without one leaves the frame unlocalized (no row), with a warning.
+        fallback = sel.get("global_static_camera")
+        chosen = [sel["places"][i]["chosen_camera"] if i >= 0 else fallback for i in place_idx]
+        n_off = int((place_idx < 0).sum())
+        if n_off:
+            log.warning("%s: %d frames have no place (prior missing or off the route): %s",
+                        query_dir, n_off, f"they use the static camera {fallback}" if fallback
+                        else "they get no row in deploy mode")
         unknown = sorted({c for c in chosen if c is not None} - set(query.cameras))
         if unknown:
             raise InputError(f"the selection chooses cameras {unknown} the query does not have",

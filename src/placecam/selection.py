@@ -9,7 +9,6 @@ the table records it. The selection (parquet + JSON) is all a vehicle needs at q
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -18,7 +17,8 @@ import pandas as pd
 
 from .cost import CostConfig, expected_cost
 from .errors import InputError
-from .fileio import write_json, write_table
+from .fileio import read_json, write_json, write_table
+from .frames import sorted_with_ground_truth
 from .places import PlaceConfig, Places, Route, Segmentation, make_places, make_segmentation
 from .results import GPNP
 
@@ -91,12 +91,7 @@ def load_selection(path: str | Path) -> Selection:
     path = Path(path)
     if path.is_dir():
         path = path / "selection.json"
-    if not path.exists():
-        raise InputError("selection file not found", path)
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"not valid JSON: {exc}", path) from exc
+    d = read_json(path, "selection file")
     for key in ("cameras", "places", "route_xyz", "slices", "global_static_camera"):
         if key not in d:
             raise InputError(f"missing key {key!r}: not a placecam selection", path)
@@ -200,14 +195,7 @@ def build_selection(
         cameras = sorted(set(train_results["camera"]) - {GPNP})
     if not cameras:
         raise InputError("the training results contain no single-camera rows", source)
-    frames = train_frames.sort_values("timestamp").reset_index(drop=True)
-    gt = frames[["x", "y", "z"]].to_numpy(float)
-    bad = ~np.isfinite(gt).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(
-            f"training frame {frames['timestamp'].iloc[i]} has no ground-truth pose", source, f"row {i}"
-        )
+    frames, gt = sorted_with_ground_truth(train_frames, source, "training")
     route = Route(gt)
     places = make_places(route, conf.places, source)
     ts = frames["timestamp"].to_numpy()

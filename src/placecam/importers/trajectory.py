@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..places import route_arclength as cumulative_distance  # one arc length for the project
+
 
 def interpolate_poses(
     t_query: np.ndarray,
@@ -52,15 +54,6 @@ def interpolate_poses(
     q = r.as_quat()[:, [3, 0, 1, 2]]
     q_out[covered] = np.where(q[:, :1] < 0, -q, q)
     return pos_out, q_out, covered
-
-
-def cumulative_distance(positions: np.ndarray) -> np.ndarray:
-    """Arc length [N] along a polyline of positions [N x 3], starting at 0."""
-    positions = np.asarray(positions, dtype=np.float64)
-    if len(positions) == 0:
-        return np.zeros(0)
-    step = np.linalg.norm(np.diff(positions, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(step)])
 
 
 def subsample_by_distance(positions: np.ndarray, spacing_m: float) -> np.ndarray:

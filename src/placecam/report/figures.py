@@ -139,7 +139,8 @@ def plot_image_pairs(ev: Evaluation, sel: Selection, query, path: Path, n: int =
     pf = ev.per_frame
     dyn = pf[pf["policy"] == "dynamic"].set_index("timestamp")
     sta = pf[pf["policy"] == "static"].set_index("timestamp")
-    both = dyn.join(sta[["camera", "recalled_0", "t_err_m"]], rsuffix="_static")
+    both = dyn.merge(sta[["camera", "recalled_0", "t_err_m"]], left_index=True, right_index=True,
+                     how="left", suffixes=("", "_static"))
     diff = both[(both["camera"] != both["camera_static"]) & (both["camera"] != "") & (both["place_id"] >= 0)]
     if diff.empty:
         return None

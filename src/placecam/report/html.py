@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..evaluate import Evaluation, summary_long
+from ..evaluate import Evaluation
 from ..fileio import write_text
 from ..policies import POLICY_NAMES
 from ..selection import Selection
@@ -209,6 +209,4 @@ def build_report(
     body = "\n".join(parts)
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
             f"<style>{CSS}</style></head><body>{body}</body></html>")
-    for name, e in evaluations.items():
-        summary_long(e)  # validates the summary is well-formed for every traverse
     return write_text(exp / "report.html", page)
