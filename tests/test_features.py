@@ -117,3 +117,12 @@ def test_kapture_features_import_keeps_keypoints_and_float_descriptors(tmp_path)
             assert np.array_equal(ft["descriptors"], data[n][1])
             assert ft["image_size"] == (160, 120)
         assert "no kapture features" in features.list_images(f)["FL/000002.png"]
+
+
+def test_an_image_without_keypoints_has_empty_features_not_a_failure():
+    import numpy as np
+
+    from placecam.features import extract_array
+
+    f = extract_array(np.full((120, 160), 128, dtype=np.uint8))
+    assert f["keypoints"].shape == (0, 2) and f["descriptors"].shape == (0, 128)

@@ -32,9 +32,18 @@ def small(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
-    """Mapping and query of the tiny scenario (a designed urban street), full resolution."""
+    """Mapping and query of the tiny scenario shortened to 40 m: a designed urban street
+    (s < 25.5 m), then a little suburb."""
     out = tmp_path_factory.mktemp("synth_tiny")
-    generate(out, "tiny", seed=0, length_m=60, traverses=["mapping", "query"], progress=False)
+    generate(
+        out,
+        "tiny",
+        seed=0,
+        length_m=40,
+        size=(480, 360),
+        traverses=["mapping", "query"],
+        progress=False,
+    )
     return out
 
 
@@ -292,20 +301,37 @@ def test_cli_synth_writes_a_dataset(tmp_path):
     assert (tmp_path / "scene.json").is_file() and (tmp_path / "logs.csv").is_file()
 
 
-# ---------------------------------------------------------------- localizability (SIFT + PnP)
+# ---------------------------------------------------------------- localizability
+# Through the project's own stages (features -> per-camera maps -> localization), as the
+# experiment and the calibration run them.
 @pytest.fixture(scope="module")
 def urban_results(tiny):
     from placecam.synth.check import evaluate_stretch
 
     rows = evaluate_stretch(
-        tiny, cameras=("FL", "SL", "SR"), s_range=(4.0, 40.0), query_step=3, margin_m=12.0
+        tiny,
+        cameras=("FL", "SL", "SR"),
+        s_range=(4.0, 24.0),
+        query_step=3,
+        margin_m=8.0,
+        workers=1,
     )
     return pd.DataFrame(rows)
 
 
+def test_stretch_is_localized_by_the_pipeline_stages(urban_results):
+    assert sorted(urban_results.camera.unique()) == ["FL", "SL", "SR"]
+    assert urban_results.groupby("camera").size().to_dict() == {"FL": 7, "SL": 7, "SR": 7}
+    assert urban_results.s.between(4.0, 24.0).all()
+    per_cam = urban_results.groupby("camera").num_map_points.first()
+    assert per_cam["SL"] > 500 and per_cam["FL"] > 500  # maps built by placecam.mapping
+
+
 def test_sift_localizes_urban_query_images_with_median_error_below_25cm(urban_results):
     for cam in ("FL", "SL"):  # the forward view and the camera facing the facades
-        med = urban_results[urban_results.camera == cam].t_err_m.median()
+        r = urban_results[urban_results.camera == cam]
+        assert r.success.mean() >= 0.75, cam
+        med = r.t_err_m.median()
         assert med < 0.25, (cam, med)
 
 
@@ -316,3 +342,16 @@ def test_camera_facing_open_field_or_blank_wall_gets_far_fewer_inliers(urban_res
     assert sl.median() >= 30
     assert sr.median() <= 0.25 * sl.median()
     assert (sr < sl).mean() >= 0.9
+
+
+def test_calibrate_tabulates_single_camera_recall_per_environment(tiny):
+    from placecam.synth.check import calibrate, figures
+
+    df, summary = calibrate(tiny, query_step=10, workers=1, cameras=("FL",))
+    assert list(summary.index) == ["suburban", "urban"] and list(summary.columns) == ["FL"]
+    assert df.groupby("env").size().to_dict() == {"suburban": 1, "urban": 3}
+    assert summary.loc["urban", "FL"] >= 66.0
+    fig = figures(df)
+    assert fig.loc[("urban", "FL"), "frames"] == 3
+    assert fig.loc[("urban", "FL"), "median_t_err_m"] < 0.25
+    assert fig.loc[("urban", "FL"), "median_inliers"] >= 30

@@ -121,7 +121,9 @@ def extract_array(gray: np.ndarray, conf: dict | None = None) -> dict:
         "keypoints": arr[:, :2].copy(),
         "scales": arr[:, 2].copy(),
         "orientations": arr[:, 3].copy(),
-        "descriptors": np.asarray(desc.data, dtype=np.uint8).reshape(len(arr), -1),
+        # an image without keypoints (sky, open ground) has empty features, not a failure
+        "descriptors": (np.asarray(desc.data, dtype=np.uint8).reshape(len(arr), -1) if len(arr)
+                        else np.zeros((0, 128), dtype=np.uint8)),
         "image_size": (int(w), int(h)),
     }
 

@@ -11,8 +11,8 @@ Modules: ``textures`` (procedural texture layers), ``environments`` (the five ty
 ``route`` (centreline), ``scene`` (layout and geometry), ``mesh`` (triangles), ``rig``
 (cameras and calibration), ``conditions`` (lighting, season, weather, sensor), ``traverses``
 (trajectories, GNSS, traffic), ``render`` (the rasterizer), ``writer`` (``generate``),
-``scenarios`` (tiny, demo, paper), ``contact`` (contact sheet), ``check`` (a reference SIFT
-localization for calibration and tests).
+``scenarios`` (tiny, demo, paper), ``contact`` (contact sheet), ``check`` (localizability and difficulty calibration, run through the
+pipeline's own features, mapping and localization stages).
 """
 
 from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario

@@ -56,7 +56,7 @@ def crop_traverse(traverse, keep: list[int], cameras, dest: Path) -> Path:
     out = replace(traverse, root=dest, frames=frames)
     write_traverse(out, dest)
     for fr in frames:
-        for c, name in fr.images.items():
+        for c in fr.images:
             src = Path(traverse.image_path(fr, c)).resolve()
             dst = out.image_path(fr, c)
             dst.parent.mkdir(parents=True, exist_ok=True)
@@ -105,22 +105,34 @@ def run_stages(
     if not m_idx or not q_idx:
         raise InputError(f"no mapping or {query} frame in s = {lo}..{hi} m", out_dir)
 
-    key = json.dumps([str(out_dir.resolve()), query, m_idx, q_idx, cams, stage_conf],
-                     sort_keys=True, default=str)
+    key = json.dumps(
+        [str(out_dir.resolve()), query, m_idx, q_idx, cams, stage_conf], sort_keys=True, default=str
+    )
     run = work_dir / f"{query}_{hashlib.sha1(key.encode()).hexdigest()[:12]}"
     m_dir, q_dir = run / "data" / "mapping", run / "data" / query
-    if not (m_dir / "sensors" / "records_camera.txt").exists():
-        crop_traverse(mtrav, m_idx, cams, m_dir)
-    if not (q_dir / "sensors" / "records_camera.txt").exists():
-        crop_traverse(qtrav, q_idx, cams, q_dir)
+    crop_traverse(mtrav, m_idx, cams, m_dir)
+    crop_traverse(qtrav, q_idx, cams, q_dir)
     m_h5, q_h5 = run / "features" / "mapping.h5", run / "features" / f"{query}.h5"
     for d, h5 in ((m_dir, m_h5), (q_dir, q_h5)):
-        features.main(d, h5, conf=stage_conf["features"], workers=workers, cameras=cams,
-                      progress=False)
+        features.main(
+            d, h5, conf=stage_conf["features"], workers=workers, cameras=cams, progress=False
+        )
     stats = mapping.main(m_dir, m_h5, run / "maps", conf=stage_conf["mapping"], cameras=cams)
-    res = localize.main(run / "maps", m_dir, q_dir, q_h5, m_h5, run / "results" / f"{query}.parquet",
-                        conf=stage_conf["localize"], workers=workers, gpnp=False, frame="rig",
-                        cameras=cams, progress=False, write_kapture=False)
+    res = localize.main(
+        run / "maps",
+        m_dir,
+        q_dir,
+        q_h5,
+        m_h5,
+        run / "results" / f"{query}.parquet",
+        conf=stage_conf["localize"],
+        workers=workers,
+        gpnp=False,
+        frame="rig",
+        cameras=cams,
+        progress=False,
+        write_kapture=False,
+    )
     df = read_results(res)
     index_of = {qtrav.frames[k].timestamp: k for k in q_idx}
     df["frame_index"] = df["timestamp"].map(index_of).astype(int)
@@ -148,25 +160,36 @@ def evaluate_stretch(
     correspondences), num_inliers, num_map_points (of the camera's map), error.
     """
     with tempfile.TemporaryDirectory(prefix="placecam_check_") as tmp:
-        df, stats = run_stages(out_dir, work_dir if work_dir is not None else tmp, s_range,
-                               query, query_step, cameras, workers, margin_m, conf)
+        df, stats = run_stages(
+            out_dir,
+            work_dir if work_dir is not None else tmp,
+            s_range,
+            query,
+            query_step,
+            cameras,
+            workers,
+            margin_m,
+            conf,
+        )
     maps = stats["maps"]
     rows = []
     for r in df.sort_values(["camera", "timestamp"]).itertuples(index=False):
         err = getattr(r, "error", None)
-        rows.append({
-            "s": float(r.s),
-            "frame": int(r.frame_index),
-            "timestamp": int(r.timestamp),
-            "camera": r.camera,
-            "success": bool(r.success),
-            "t_err_m": float(r.t_err_m),
-            "r_err_deg": float(r.r_err_deg),
-            "num_matches": int(r.num_matches_3d),
-            "num_inliers": int(r.num_inliers),
-            "num_map_points": int(maps[r.camera]["num_points3D"]),
-            "error": err if isinstance(err, str) else None,
-        })
+        rows.append(
+            {
+                "s": float(r.s),
+                "frame": int(r.frame_index),
+                "timestamp": int(r.timestamp),
+                "camera": r.camera,
+                "success": bool(r.success),
+                "t_err_m": float(r.t_err_m),
+                "r_err_deg": float(r.r_err_deg),
+                "num_matches": int(r.num_matches_3d),
+                "num_inliers": int(r.num_inliers),
+                "num_map_points": int(maps[r.camera]["num_points3D"]),
+                "error": err if isinstance(err, str) else None,
+            }
+        )
     return rows
 
 
@@ -180,12 +203,14 @@ def figures(df, by=("env", "camera"), threshold=RECALL_THRESHOLD):
     d = pd.DataFrame(df).copy()
     d["recalled"] = recall_flags(d.t_err_m, d.r_err_deg, [threshold])[:, 0]
     g = d.groupby(list(by))
-    return pd.DataFrame({
-        "frames": g.size(),
-        "recall_pct": g.recalled.mean() * 100,
-        "median_t_err_m": g.t_err_m.median(),
-        "median_inliers": g.num_inliers.median(),
-    })
+    return pd.DataFrame(
+        {
+            "frames": g.size(),
+            "recall_pct": g.recalled.mean() * 100,
+            "median_t_err_m": g.t_err_m.median(),
+            "median_inliers": g.num_inliers.median(),
+        }
+    )
 
 
 def _route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray:
@@ -228,11 +253,18 @@ def calibrate(
     from ..evaluate import recall_flags
 
     scene = json.loads((Path(out_dir) / "scene.json").read_text())
-    df = pd.DataFrame(evaluate_stretch(out_dir, cameras, None, query, query_step, workers,
-                                       work_dir=work_dir, conf=conf))
+    df = pd.DataFrame(
+        evaluate_stretch(
+            out_dir, cameras, None, query, query_step, workers, work_dir=work_dir, conf=conf
+        )
+    )
     df["env"] = None
-    for lg in scene["logs"]:
-        df.loc[(df.s >= lg["s_start_m"]) & (df.s < lg["s_end_m"]), "env"] = lg["env"]
+    for i, lg in enumerate(scene["logs"]):
+        last = i == len(scene["logs"]) - 1  # a log is [s_start, s_end); the last one is closed
+        inside = (df.s >= lg["s_start_m"]) & (
+            (df.s <= lg["s_end_m"]) if last else (df.s < lg["s_end_m"])
+        )
+        df.loc[inside, "env"] = lg["env"]
     df = df[df.env.notna()].reset_index(drop=True)
     df["recalled"] = recall_flags(df.t_err_m, df.r_err_deg, [RECALL_THRESHOLD])[:, 0]
     summary = df.pivot_table(index="env", columns="camera", values="recalled", aggfunc="mean") * 100
