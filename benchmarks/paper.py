@@ -7,6 +7,7 @@ report, and RESULTS.md with our tables beside the paper's (not run in CI).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -37,19 +38,28 @@ def main() -> None:
     ap.add_argument("--out", default="experiments/paper")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--preset", default="paper")
+    ap.add_argument("--length-m", type=float, default=None,
+                    help="scale the scenario's route to this length (the full paper scenario is 10 km)")
+    ap.add_argument("--slice-m", type=float, default=None, help="slice length (default: the scenario's 1 km)")
     ap.add_argument("--results-md", default=str(ROOT / "RESULTS.md"))
     a = ap.parse_args()
     conf = preset(a.preset)
     conf.workers = a.workers
+    conf.data.length_m = a.length_m
+    if a.slice_m:
+        conf.selection.places.slice_m = a.slice_m
     exp = Path(a.out)
     t0 = time.perf_counter()
     report = run_experiment(conf, exp)
     wall = time.perf_counter() - t0
+    stages = json.loads((exp / "run.json").read_text())["stages"]
+    total = sum(v.get("seconds", 0.0) for v in stages.values())
     sel = exp / "selection.json"
     ev, _ = evaluate_results(exp / "results" / "query.parquet", exp / "data" / "query", sel, exp / "eval" / "query")
     parts = ["# Results: the paper's experiment on placecam's synthetic world", "",
              f"Produced by `python {os.path.relpath(sys.argv[0], ROOT)} {' '.join(sys.argv[1:])}` "
-             f"({a.preset} scenario, {wall / 60:.1f} min end to end on this machine; "
+             f"({a.preset} scenario{f', scaled to {a.length_m / 1000:g} km' if a.length_m else ''}; its stages "
+             f"took {total / 60:.1f} min in all on this machine, this invocation {wall / 60:.1f} min; "
              f"report: `{os.path.relpath(report, ROOT) if report.is_relative_to(ROOT) else report}`).", "",
              "The synthetic logs stand in for the Ford AV logs by environment type (highway, airport, "
              "urban, university, suburban). Numbers are not expected to match the paper's; the "

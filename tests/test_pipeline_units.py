@@ -60,8 +60,19 @@ def test_stage_is_skipped_when_key_and_outputs_are_unchanged(tmp_path):
     out.unlink()  # missing output re-runs
     r.stage("a", {"v": 2}, [], [out], fn)
     assert len(calls) == 3
-    r.stage("b", {}, ["a"], [out], fn)
+    out_b = tmp_path / "b.txt"
+    r.stage("b", {}, ["a"], [out_b], lambda: out_b.write_text("b"))
     assert (tmp_path / "run.json").exists()
+    # when a dependency runs again, the stages after it run again too
+    import time as _t
+
+    _t.sleep(1.1)
+    out.unlink()
+    r.stage("a", {"v": 2}, [], [out], fn)
+    before = r.state["b"]["finished"]
+    _t.sleep(1.1)
+    r.stage("b", {}, ["a"], [out_b], lambda: out_b.write_text("b"))
+    assert r.state["b"]["finished"] != before
 
 
 def test_report_and_ablation_on_the_example_tables(tmp_path):

@@ -65,3 +65,12 @@ def test_segmentation_cuts_logs_into_about_1km_slices():
     assert list(seg.slices["log"]) == ["a", "a", "b"]
     np.testing.assert_allclose(seg.slices["s_end_m"], [1050.0, 2100.0, 2600.0])
     assert list(seg.slice_of(np.array([0.0, 1049.0, 1051.0, 2599.0, 2700.0]))) == [0, 0, 1, 2, -1]
+
+
+def test_gnss_dropouts_are_bridged_by_interpolation_in_time():
+    from placecam.frames import bridge_prior_gaps
+
+    prior = np.array([[0.0, 0, 0], [np.nan] * 3, [np.nan] * 3, [3.0, 3.0, 0], [np.nan] * 3])
+    out = bridge_prior_gaps(np.array([0, 1, 2, 3, 4]), prior)
+    np.testing.assert_allclose(out, [[0, 0, 0], [1, 1, 0], [2, 2, 0], [3, 3, 0], [3, 3, 0]])
+    assert np.isnan(bridge_prior_gaps(np.arange(2), np.full((2, 3), np.nan))).all()

@@ -20,10 +20,27 @@ from .fileio import read_table
 FRAME_COLUMNS = ["timestamp", "x", "y", "z", "prior_x", "prior_y", "prior_z"]
 
 
-def frames_from_traverse(traverse: Traverse) -> pd.DataFrame:
-    """The frames table of a traverse, in timestamp order."""
+def bridge_prior_gaps(timestamps: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """Fill frames without a fix [N x 3] by linear interpolation in time between the
+    neighbouring fixes (as a vehicle's odometry or INS bridges a GNSS outage); before the first
+    and after the last fix the nearest fix is held. With no fix at all, returns NaN."""
+    prior = np.array(prior, dtype=np.float64, copy=True)
+    ok = np.isfinite(prior).all(axis=1)
+    if ok.all() or not ok.any():
+        return prior
+    t = np.asarray(timestamps, dtype=np.float64)
+    for k in range(3):
+        prior[~ok, k] = np.interp(t[~ok], t[ok], prior[ok, k])
+    return prior
+
+
+def frames_from_traverse(traverse: Traverse, bridge_gaps: bool = True) -> pd.DataFrame:
+    """The frames table of a traverse, in timestamp order; GNSS gaps bridged (see
+    :func:`bridge_prior_gaps`) unless ``bridge_gaps`` is False."""
     gt = traverse.frame_positions()
     prior = traverse.gnss_positions()
+    if bridge_gaps:
+        prior = bridge_prior_gaps(np.array([f.timestamp for f in traverse.frames]), prior)
     df = pd.DataFrame({
         "timestamp": np.array([f.timestamp for f in traverse.frames], dtype=np.int64),
         "x": gt[:, 0], "y": gt[:, 1], "z": gt[:, 2],

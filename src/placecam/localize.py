@@ -50,6 +50,7 @@ default_conf: dict = {
     "top_k": 8,  # map images retrieved per query image (8 vs 3: +8 points of recall for a
     # front camera facing a blank wall on the synthetic urban street, for ~3 ms)
     "prior": "auto",  # "auto" (GNSS, else ground-truth positions), "gnss" or "pose"
+    "bridge_gnss_gaps": True,  # a frame without a fix takes the fix interpolated in time (odometry)
     "prior_dims": 2,  # retrieval distance over x, y (2) or x, y, z (3)
     "matching": dict(matching.default_conf),
     "pnp": dict(pnp.default_conf),
@@ -405,6 +406,10 @@ def _priors(query, conf: dict) -> tuple[np.ndarray, str]:
     if mode == "gnss":
         if not has_gnss:
             raise InputError("prior='gnss' but the query has no GNSS records", query.root)
+        if conf.get("bridge_gnss_gaps", True):
+            from .frames import bridge_prior_gaps
+
+            gnss = bridge_prior_gaps(np.array([f.timestamp for f in query.frames]), gnss)
         return gnss, "gnss"
     if mode == "pose":
         if not has_gt:

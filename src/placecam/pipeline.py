@@ -73,7 +73,9 @@ class Runner:
 
     def stage(self, name: str, key: dict, deps: list[str], outputs: list[Path], fn: Callable[[], object]):
         """Run ``fn`` unless the stage's key (config + dependencies) and outputs are unchanged."""
-        k = _key({"key": key, "deps": [self.keys[d] for d in deps]})
+        # A dependency that ran again (same key, new outputs) changes this key too.
+        k = _key({"key": key, "deps": [(self.keys[d], self.state.get(d, {}).get("finished"))
+                                       for d in deps]})
         self.keys[name] = k
         prev = self.state.get(name, {})
         if prev.get("key") == k and all(Path(p).exists() for p in outputs):
@@ -103,7 +105,12 @@ class Runner:
 def traverse_dirs(exp_dir: Path, conf: ExperimentConfig) -> dict[str, Path]:
     d = conf.data
     if d.source == "synth":
-        return {t: exp_dir / "data" / t for t in d.traverses}
+        from .synth import SCENARIOS
+
+        if d.scenario not in SCENARIOS:
+            raise InputError(f"unknown scenario {d.scenario!r}; known: {sorted(SCENARIOS)}")
+        names = d.traverses or list(SCENARIOS[d.scenario].traverses)
+        return {t: exp_dir / "data" / t for t in names}
     out = {t: Path(getattr(d, t)) for t in ("mapping", "training", "query", "query_timegap") if getattr(d, t)}
     for t, p in out.items():
         if not (p / "sensors" / "sensors.txt").exists():
@@ -143,7 +150,7 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path, echo: Callable[[
 
             generate(exp / "data", scenario=conf.data.scenario, seed=conf.data.seed,
                      length_m=conf.data.length_m, size=tuple(conf.data.size) if conf.data.size else None,
-                     traverses=conf.data.traverses, gnss_sigma_m=conf.data.gnss_sigma_m)
+                     traverses=list(dirs), gnss_sigma_m=conf.data.gnss_sigma_m)
 
     data_outputs = [p / "sensors" / "records_camera.txt" for p in dirs.values()]
     run.stage("data", conf.data, [], data_outputs, make_data)
