@@ -28,7 +28,8 @@ h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;margin-top:2em;border-
 table{border-collapse:collapse;margin:.6em 0;font-size:.85em}
 th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}th{background:#f3f3f3;text-align:center}
 td:first-child,th:first-child{text-align:left}
-tr.ours td{font-weight:600}.best{background:#e6f2e6}.fail{color:#c00;font-weight:600}
+tr.ours td{font-weight:600}td:first-child{white-space:nowrap}.wide{overflow-x:auto}
+details{margin:.5em 0}summary{cursor:pointer;color:#345}.best{background:#e6f2e6}.fail{color:#c00;font-weight:600}
 .note{color:#555;font-size:.9em}img{max-width:100%;border:1px solid #eee;margin:.4em 0}
 .kpi{display:inline-block;border:1px solid #ddd;border-radius:6px;padding:.5em 1em;margin:.3em;
 background:#fafafa}.kpi b{font-size:1.3em}
@@ -88,7 +89,7 @@ def _summary_table(ev: Evaluation) -> str:
             f'<td{" class=best" if name in ranked and np.isfinite(v) and np.isclose(v, best[c]) else ""}>{_fmt(v)}</td>'
             for c, v in r.items())
         rows.append(f"<tr{cls}><td>{html.escape(name)}</td>{cells}</tr>")
-    return f"<table><tr>{head1}</tr><tr>{head2}</tr>{''.join(rows)}</table>"
+    return f"<div class=wide><table><tr>{head1}</tr><tr>{head2}</tr>{''.join(rows)}</table></div>"
 
 
 def _failures_table(ev: Evaluation) -> str:
@@ -144,8 +145,12 @@ def build_report(
                  "chosen in hindsight, not deployable policies.</p>")
     side = table1_side_by_side(ev)
     if len(side):
-        parts.append("<h3>Beside the paper (Ford AV, Table I)</h3>")
-        parts.append(_table(side))
+        parts.append("<h3>Beside the paper (Ford AV, Table I): recall at 0.25 m, ours / paper</h3>")
+        cell = side.assign(v=[f"{a:.1f} / {b:.1f}" for a, b in zip(side["ours_r025"], side["paper_r025"])])
+        piv = cell.pivot(index="method", columns="env", values="v").reindex(list(dict.fromkeys(side["method"])))
+        piv = piv[list(dict.fromkeys(side["env"]))]
+        parts.append(_table(piv, index=True))
+        parts.append("<details><summary>all three tolerances</summary>" + _table(side) + "</details>")
         parts.append('<p class="note">Our logs are synthetic stand-ins matched to the paper\'s by '
                      "environment type; the numbers are not expected to be equal, only comparable in shape.</p>")
     parts.append("<h2>Failed slices</h2>")
@@ -188,8 +193,10 @@ def build_report(
     comp["seconds_per_frame"] = comp["seconds_per_frame"].map(lambda v: f"{v:.3f}")
     comp["cameras_per_frame"] = comp["cameras_per_frame"].map(lambda v: f"{v:.2f}")
     parts.append(_table(comp))
-    parts.append('<p class="note">Seconds per frame add the localization runtimes of the cameras a policy '
-                 "must localize (all of them for query-time selection and GPnP).</p>")
+    parts.append('<p class="note">Seconds per frame add the localization runtimes (<code>runtime_s</code>) of '
+                 "the cameras a policy must localize (all of them for query-time selection and GPnP). "
+                 "When features were extracted beforehand for the whole traverse, as <code>placecam run</code> "
+                 "does, these runtimes cover retrieval, matching and PnP but not SIFT extraction.</p>")
     sel_t = selection.table
     parts.append("<h2>Selection</h2>")
     counts = sel_t["chosen_camera"].value_counts().reindex(selection.cameras, fill_value=0)
