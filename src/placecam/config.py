@@ -25,7 +25,7 @@ class DataConfig:
     seed: int = 0
     length_m: float | None = None
     size: list[int] | None = None
-    traverses: list[str] = field(default_factory=lambda: ["mapping", "training", "query", "query_timegap"])
+    traverses: list[str] | None = None  # synth: None = the scenario's own traverses
     gnss_sigma_m: float = 2.0
     # kapture source: a folder per traverse, and an optional logs.csv
     mapping: str | None = None
