@@ -288,7 +288,7 @@ def main() -> None:
 
     # report
     lines = [
-        "# Localization benchmark", "",
+        "## Localization benchmark", "",
         f"Command: `{cmdline}`", "",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}, pycolmap {pycolmap.__version__}; load average "

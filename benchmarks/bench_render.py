@@ -92,7 +92,7 @@ def main() -> None:
 
     cmd = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *sys.argv[1:]])
     lines = [
-        "# Rendering throughput (placecam.synth)",
+        "## Rendering throughput (placecam.synth)",
         "",
         f"Command: `{cmd}`",
         "",
