@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from .cost import CostConfig
@@ -35,8 +36,6 @@ def evaluate_results(
     sel = load_selection(selection)
     res = read_results(results, require_errors=True, cameras=sel.cameras)
     fr = read_frames(frames)
-    conf = conf or EvalConfig()
-    conf.policies = policies or conf.policies
-    conf.seed = seed
+    conf = replace(conf or EvalConfig(), policies=policies or (conf.policies if conf else None), seed=seed)
     ev = evaluate(res, fr, sel, conf, source=str(results))
     return ev, ev.save(out_dir)

@@ -128,9 +128,9 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path, echo: Callable[[
     """Run every stage of the experiment in ``exp_dir``; returns the report's path."""
     from . import features, localize, mapping
     from .ablation import ablation
-    from .api import evaluate_results, select
-    from .evaluate import EvalConfig, evaluate
-    from .frames import read_frames
+    from .api import select
+    from .evaluate import evaluate
+    from .frames import frames_from_traverse
     from .kapture_io import read_traverse
     from .places import read_logs
     from .report import build_report
@@ -180,25 +180,44 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path, echo: Callable[[
                              places=conf.selection.places, cost=conf.selection.cost,
                              min_samples=conf.selection.min_samples))
 
+    # Inputs of the later stages, each read (and each evaluation computed) at most once per run,
+    # and only by a stage that runs.
+    cache: dict = {}
+
+    def once(key, fn):
+        if key not in cache:
+            cache[key] = fn()
+        return cache[key]
+
+    def sel():
+        return once("selection", lambda: load_selection(sel_json))
+
+    def traverse(t):
+        return once(("traverse", t), lambda: read_traverse(dirs[t]))
+
+    def frames(t):
+        return once(("frames", t), lambda: frames_from_traverse(traverse(t)))
+
+    def res(t):
+        return once(("results", t), lambda: read_results(results[t], cameras=sel().cameras))
+
+    def evaluation(t):
+        return once(("evaluation", t),
+                    lambda: evaluate(res(t), frames(t), sel(), conf.evaluate, str(results[t])))
+
     queries = [t for t in QUERY_TRAVERSES if t in results]
     for t in queries:
         run.stage(f"evaluate_{t}", conf.evaluate, ["select", f"localize_{t}"],
-                  [exp / "eval" / t / "summary.csv"],
-                  lambda t=t: evaluate_results(results[t], dirs[t], sel_json, exp / "eval" / t,
-                                               policies=conf.evaluate.policies, seed=conf.evaluate.seed,
-                                               conf=EvalConfig(**as_plain(conf.evaluate))))
+                  [exp / "eval" / t / "summary.csv"], lambda t=t: evaluation(t).save(exp / "eval" / t))
 
-    sel = load_selection(sel_json)
-    frames = {t: read_frames(dirs[t]) for t in ["training", *queries]}
-    res = {t: read_results(results[t], cameras=sel.cameras) for t in ["training", *queries]}
-    logs = read_logs(lp) if lp and lp.exists() else None
     ablation_csv = exp / "eval" / "query" / "ablation.csv"
 
     def make_ablation():
         from .fileio import write_table
 
-        ab = ablation(res["training"], frames["training"], res["query"], frames["query"], sel, logs,
-                      eval_conf=EvalConfig(**as_plain(conf.evaluate)))
+        logs = read_logs(lp) if lp and lp.exists() else None
+        ab = ablation(res("training"), frames("training"), res("query"), frames("query"), sel(), logs,
+                      eval_conf=conf.evaluate)
         write_table(ab, ablation_csv)
 
     if conf.ablation:
@@ -208,15 +227,12 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path, echo: Callable[[
     def make_report():
         import pandas as pd
 
-        evals = {t: evaluate(res[t], frames[t], sel, EvalConfig(**as_plain(conf.evaluate)), str(results[t]))
-                 for t in queries}
         ab = pd.read_csv(ablation_csv) if conf.ablation and ablation_csv.exists() else None
         ms = json.loads(map_stats_file.read_text()) if map_stats_file.exists() else None
-        qd = {t: read_traverse(dirs[t]) for t in queries}
-        rj = {"stages": run.state}
-        return build_report(exp, evals, sel, query_datasets=qd, ablation=ab,
+        return build_report(exp, {t: evaluation(t) for t in queries}, sel(),
+                            query_datasets={t: traverse(t) for t in queries}, ablation=ab,
                             map_stats=ms.get("maps", ms) if isinstance(ms, dict) else None,
-                            run_info=rj, title=conf.name)
+                            run_info={"stages": run.state}, title=conf.name)
 
     report = exp / "report.html"
     run.stage("report", {"v": 1}, ["select", *[f"evaluate_{t}" for t in queries]]

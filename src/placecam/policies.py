@@ -128,12 +128,11 @@ def _cam_index(ctx: QueryContext, names: np.ndarray) -> np.ndarray:
 
 
 def _static_names(ctx: QueryContext) -> np.ndarray:
+    """The static camera of each frame's slice (via its place), the route-wide one without a place."""
     sel = ctx.selection
-    slice_of_place = sel.table["slice_id"].to_numpy()
-    return np.array([
-        sel.static_by_slice[int(slice_of_place[p])] if p >= 0 else sel.global_static
-        for p in ctx.place_idx
-    ], dtype=object)
+    per_place = np.array([*(sel.static_by_slice[int(k)] for k in sel.table["slice_id"]), sel.global_static],
+                         dtype=object)
+    return per_place[ctx.place_idx]  # place -1 picks the trailing route-wide camera
 
 
 def policy_dynamic(ctx: QueryContext) -> Choice:

@@ -51,23 +51,12 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
-def _table(df: pd.DataFrame, best_cols: list | None = None, index: bool = False) -> str:
+def _table(df: pd.DataFrame, index: bool = False) -> str:
     d = df.reset_index() if index else df
-    best = {}
-    for c in best_cols or []:
-        vals = pd.to_numeric(d[c], errors="coerce")
-        if vals.notna().any():
-            best[c] = vals.max()
     head = "".join(f"<th>{html.escape(' '.join(map(str, c)) if isinstance(c, tuple) else str(c))}</th>"
                    for c in d.columns)
-    rows = []
-    for r in d.to_dict("records"):  # keeps each column's type (iterrows would upcast ints)
-        cells = []
-        for c in d.columns:
-            v = r[c]
-            cls = ' class="best"' if c in best and isinstance(v, (int, float, np.floating)) and np.isfinite(v) and np.isclose(v, best[c]) else ""
-            cells.append(f"<td{cls}>{_fmt(v)}</td>")
-        rows.append("<tr>" + "".join(cells) + "</tr>")
+    rows = ["<tr>" + "".join(f"<td>{_fmt(r[c])}</td>" for c in d.columns) + "</tr>"
+            for r in d.to_dict("records")]  # to_dict keeps each column's type (iterrows would upcast ints)
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
 
 

@@ -52,8 +52,10 @@ class TraversePlan:
         return np.array([p.center for p in self.rig_from_world])
 
     def cumulative_distance(self) -> np.ndarray:
-        p = self.positions
-        return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        """Arc length along the rig positions: the same measure as ``placecam.places.Route``."""
+        from ..places import route_arclength
+
+        return route_arclength(self.positions)
 
 
 def _ar1(rng, n, sigma, corr):
