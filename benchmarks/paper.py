@@ -17,9 +17,15 @@ import numpy as np
 
 from placecam.api import evaluate_results
 from placecam.config import preset
-from placecam.evaluate import failures_markdown, summary_markdown
+from placecam.evaluate import camera_recall, failures_markdown, summary_markdown
 from placecam.pipeline import run_experiment
-from placecam.report.paper import failures_side_by_side, table1_side_by_side, table2_side_by_side
+from placecam.report.paper import (
+    failures_side_by_side,
+    paper_table1,
+    table1_side_by_side,
+    table2_side_by_side,
+)
+from placecam.results import read_results
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,6 +39,26 @@ def md_table(df) -> str:
     return "\n".join(out) + "\n"
 
 
+def camera_table(ev, results) -> str:
+    """Single-camera recall at (0.25 m, 2 deg) per log with its environment, beside the paper's
+    static camera: the difficulty of the synthetic world, camera by camera."""
+    rec = camera_recall(ev, results, 0)
+    envs = {str(r.log): str(r.env) for r in ev.slices.drop_duplicates("log").itertuples()}
+    p = paper_table1()
+    static = {e.lower(): v for e, v in zip(p[p.method == "Static cam"].env,
+                                          p[p.method == "Static cam"].r025, strict=True)}
+    rec.insert(0, "env", [envs.get(lg, "") for lg in rec.index])
+    rec["best"] = rec.drop(columns="env").max(axis=1)
+    rec["paper Static cam"] = [static.get(e, "") for e in rec["env"]]
+    return md_table(rec.reset_index().rename(columns={"index": "log"}))
+
+
+def stage_table(stages: dict) -> str:
+    rows = ["| stage | minutes |", "|---|---:|"]
+    rows += [f"| {k} | {v.get('seconds', 0.0) / 60:.1f} |" for k, v in stages.items()]
+    return "\n".join(rows) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="experiments/paper")
@@ -41,11 +67,14 @@ def main() -> None:
     ap.add_argument("--length-m", type=float, default=None,
                     help="scale the scenario's route to this length (the full paper scenario is 10 km)")
     ap.add_argument("--slice-m", type=float, default=None, help="slice length (default: the scenario's 1 km)")
+    ap.add_argument("--size", default=None, help="image size WxH (default: the scenario's)")
     ap.add_argument("--results-md", default=str(ROOT / "RESULTS.md"))
     a = ap.parse_args()
     conf = preset(a.preset)
     conf.workers = a.workers
     conf.data.length_m = a.length_m
+    if a.size:
+        conf.data.size = [int(v) for v in a.size.lower().split("x")]
     if a.slice_m:
         conf.selection.places.slice_m = a.slice_m
     exp = Path(a.out)
@@ -65,6 +94,10 @@ def main() -> None:
              "urban, university, suburban). Numbers are not expected to match the paper's; the "
              "comparison is of shape: which policies lead, and how many slices fail.", "",
              "## Table I: recall (%) per log, query traverse", "", summary_markdown(ev),
+             "## Single cameras per log: recall (%) at (0.25 m, 2 deg), query traverse", "",
+             "Each camera on its own (a failure counts as a miss); `best` is the best single "
+             "camera of the log, the figure to hold beside the paper's static camera.", "",
+             camera_table(ev, read_results(exp / "results" / "query.parquet")),
              "## Failed slices", "", failures_markdown(ev),
              "### Static vs dynamic beside the paper", "", md_table(failures_side_by_side(ev)),
              "## Table I beside the paper (per environment)", "", md_table(table1_side_by_side(ev))]
@@ -74,7 +107,8 @@ def main() -> None:
         parts += ["## Table II: the time-gap query", "", summary_markdown(ev2),
                   "### Beside the paper's Table II", "", md_table(table2_side_by_side(ev2))]
     comp = ev.compute[["name", "cameras_per_frame", "seconds_per_frame"]]
-    parts += ["## Compute cost per policy", "", md_table(comp)]
+    parts += ["## Compute cost per policy", "", md_table(comp),
+              "## Stage times (this machine)", "", stage_table(stages)]
     Path(a.results_md).write_text("\n".join(parts) + "\n")
     print(f"wrote {a.results_md}")
 

@@ -5,7 +5,14 @@ import pandas as pd
 import pytest
 
 from placecam.cost import CostConfig
-from placecam.evaluate import EvalConfig, evaluate, recall_flags, summary_latex, summary_markdown
+from placecam.evaluate import (
+    EvalConfig,
+    camera_recall,
+    evaluate,
+    recall_flags,
+    summary_latex,
+    summary_markdown,
+)
 from placecam.policies import PolicyConfig, build_context, run_policies
 from placecam.selection import SelectionConfig, build_selection
 from selection_fixtures import frames_table, results_table, two_camera_training
@@ -83,6 +90,20 @@ def test_evaluation_numbers_and_oracle_bounds():
     assert comp.loc["dynamic", "cameras_per_frame"] == 1.0
     assert comp.loc["inliers", "cameras_per_frame"] == 2.0
     assert comp.loc["dynamic", "seconds_per_frame"] == pytest.approx(0.05)
+
+
+def test_single_camera_recall_per_log_counts_failures_as_misses_and_leaves_out_gpnp():
+    q, qf, sel = query_setup()
+    ev = evaluate(q, qf, sel, EvalConfig())
+    tight, loose = camera_recall(ev, q, 0), camera_recall(ev, q, 1)
+    assert list(tight.columns) == ["A", "B"] and list(tight.index) == ["route", "All"]
+    # A: 0.1 m on the 100 frames before 100 m, failed on the other 101; B: 0.4 m everywhere
+    assert tight.loc["route", "A"] == pytest.approx(100 * 100 / 201)
+    assert tight.loc["route", "B"] == 0.0 and loose.loc["route", "B"] == 100.0
+    assert loose.loc["All", "A"] == pytest.approx(100 * 100 / 201)
+    # a frame without a row for a camera counts as a miss of that camera
+    gone = q.drop(q.index[(q.camera == "B") & (q.timestamp == 10_005)])
+    assert camera_recall(ev, gone, 1).loc["route", "B"] == pytest.approx(100 * 200 / 201)
 
 
 def test_slice_failures_use_the_paper_thresholds():

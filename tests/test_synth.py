@@ -108,6 +108,31 @@ def test_same_layout_for_every_traverse_and_timegap_changes_some_facades():
     assert np.abs(layers17 - layers22).sum() > 100  # facades re-clad with other layers
 
 
+def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():
+    from placecam.synth.environments import ENVIRONMENTS
+    from placecam.synth.traverses import vehicles_at
+
+    _, world, plans = build("demo", seed=0, length_m=1000)
+    parked = {n: [v for v in p.vehicles if v["direction"] == "parked"] for n, p in plans.items()}
+    envs = {n: [world.env_at(v["s_m"])[0].name for v in cars] for n, cars in parked.items()}
+    for name, cars in parked.items():
+        # urban 25, university 15, suburban 35 gaps per km and side, 200 m each, minus the
+        # spots next to trucks and poles: about 15-20 cars
+        assert 8 <= len(cars) <= 40, name
+        assert set(envs[name]) <= {"urban", "university", "suburban"}, name
+        assert all(ENVIRONMENTS[e].parked_per_km > 0 for e in envs[name])
+    spots = {n: {(round(v["s_m"]), v["d_m"] > 0) for v in cars} for n, cars in parked.items()}
+    shared = len(spots["mapping"] & spots["query"]) / len(spots["mapping"])
+    assert shared < 0.15  # a street is never parked the same way twice
+    # the parked trucks belong to the world (one list for every traverse)
+    assert len(world.effects()["parked_trucks"]) > 0
+    # a parked car is drawn whenever the vehicle is within 150 m of it
+    q = plans["query"]
+    car = parked["query"][0]
+    i = int(np.argmin(np.abs(q.s - car["s_m"])))
+    assert any(v is car for *_, v in vehicles_at(q, i, world))
+
+
 # ---------------------------------------------------------------- renderer
 def test_renderer_projects_a_point_where_the_pinhole_model_says():
     from placecam.synth.mesh import MeshBuilder
@@ -163,6 +188,44 @@ def test_renderer_projects_a_point_where_the_pinhole_model_says():
     assert expected.sum() >= 25
     assert np.array_equal(img > 300, expected)
     assert u < K[2] and v < K[3]  # the point is to the left (+y) and above: not mirrored
+
+
+def test_foliage_moves_with_the_wind_and_facades_stay_put():
+    """Leaves are warped by a phase that changes per frame and traverse; walls never move."""
+    from placecam.synth.conditions import CONDITIONS
+    from placecam.synth.mesh import ALPHA, FOLIAGE, MeshBuilder
+    from placecam.synth.render import Renderer
+    from placecam.synth.textures import make_textures
+
+    W, H = 320, 240
+    K = np.array([200.0, 200.0, 160.0, 120.0])
+    r = Renderer(W, H, make_textures(0))
+    mb = MeshBuilder(1000.0, -1000.0)
+    # a tree crown card (left half of the view) and a facade (right half), 8 m ahead
+    mb.quad(
+        0.0,
+        [[8, 4.5, -2], [8, 0.1, -2], [8, 0.1, 2], [8, 4.5, 2]],
+        [[0, 0], [1, 0], [1, 1], [0, 1]],
+        "foliage",
+        mat=FOLIAGE + ALPHA + 0.0005,
+    )
+    mb.wall(0.0, [8.0, -0.1], [8.0, -4.5], -2.0, 2.0, "facade_a")
+    mb.parts[10**9] = [np.zeros((0, 14), np.float32)]
+    r.set_scene(mb.build(), mb.build(alpha=True), 1000.0, -1000.0)
+    R = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    cond = dict(CONDITIONS["mapping"], read_noise=0.0, shot_noise=0.0)
+
+    def view(**kw):
+        return r.render(R, np.zeros(3), K, 0.0, dict(cond, **kw), np.zeros(3), 0).astype(int)
+
+    a, b = view(sway_phase=0.0), view(sway_phase=2.0)
+    still = view(sway=0.0, sway_phase=0.0)
+    r.release()
+    left, right = np.s_[30:210, 20:140], np.s_[30:210, 180:300]
+    moved = np.abs(a[left] - b[left]).max(axis=2) > 20
+    assert moved.mean() > 0.05  # leaves move (about 9 % of the crown view by > 20 levels)
+    assert np.abs(a[right] - b[right]).max() == 0  # the facade is bit-identical
+    assert np.abs(a[left] - still[left]).max(axis=2).mean() > 5  # and sway 0 is no wind
 
 
 def test_missing_egl_gives_a_clear_error(monkeypatch):
@@ -271,6 +334,16 @@ def test_same_arguments_give_identical_bytes_and_a_rerun_renders_nothing(tmp_pat
     img = a / "query" / "sensors" / "records_data" / "SR" / "000003.jpg"
     before = img.stat().st_mtime_ns
     generate(a, "tiny", seed=5, length_m=10, size=(128, 96), traverses=["query"], progress=False)
+    assert img.stat().st_mtime_ns == before
+    # a folder made with other arguments, or by another version of the world, is refused
+    from placecam.errors import InputError
+
+    with pytest.raises(InputError, match=r"image_size: \[128, 96\] there, \[160, 120\] now"):
+        generate(a, "tiny", seed=5, length_m=10, size=(160, 120), progress=False)
+    scene = json.loads((a / "scene.json").read_text())
+    (a / "scene.json").write_text(json.dumps({**scene, "world_version": 1}))
+    with pytest.raises(InputError, match="world_version: 1 there, 2 now"):
+        generate(a, "tiny", seed=5, length_m=10, size=(128, 96), progress=False)
     assert img.stat().st_mtime_ns == before
 
 

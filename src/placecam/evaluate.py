@@ -17,6 +17,7 @@ import pandas as pd
 from .fileio import write_table, write_text
 from .frames import sorted_with_ground_truth
 from .policies import POLICY_NAMES, Choice, PolicyConfig, QueryContext, build_context, run_policies
+from .results import GPNP
 from .selection import Selection
 
 
@@ -160,6 +161,25 @@ def evaluate(
     ).reindex(names).reset_index()
     comp["name"] = comp["policy"].map(POLICY_NAMES)
     return Evaluation(per_frame, summary, sl, failures, comp, conf)
+
+
+def camera_recall(ev: Evaluation, results: pd.DataFrame, threshold: int = 0) -> pd.DataFrame:
+    """Recall in % of each camera on its own, per log (rows) and camera (columns), at the
+    ``threshold``-th tolerance of ``ev``: how hard each log is for each camera, the figure a
+    synthetic world is calibrated with. ``results``: the query results table ``ev`` came from.
+    Frames on the route only; a failed row, or no row at all, counts as a miss."""
+    pf = ev.per_frame[ev.per_frame["on_route"]].drop_duplicates("timestamp")[["timestamp", "log"]]
+    single = results[results["camera"] != GPNP]
+    t, r = ev.conf.thresholds[threshold]
+    ok = recall_flags(single["t_err_m"].to_numpy(), single["r_err_deg"].to_numpy(), [(t, r)])[:, 0]
+    grid = (single[["timestamp", "camera"]].assign(ok=ok)
+            .pivot_table(index="timestamp", columns="camera", values="ok", aggfunc="max")
+            .reindex(pf["timestamp"].to_numpy()).fillna(False).astype(bool))
+    grid.index = pf["log"].to_numpy()
+    out = grid.groupby(level=0, sort=False).mean() * 100.0
+    out.loc["All"] = grid.mean() * 100.0
+    out.index.name, out.columns.name = "log", None
+    return out
 
 
 def summary_long(ev: Evaluation) -> pd.DataFrame:

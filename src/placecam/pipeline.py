@@ -153,7 +153,12 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path, echo: Callable[[
                      traverses=list(dirs), gnss_sigma_m=conf.data.gnss_sigma_m)
 
     data_outputs = [p / "sensors" / "records_camera.txt" for p in dirs.values()]
-    run.stage("data", conf.data, [], data_outputs, make_data)
+    data_key = conf.data
+    if conf.data.source == "synth":  # a new version of the world renders other images
+        from .synth.writer import WORLD_VERSION
+
+        data_key = {"data": conf.data, "world_version": WORLD_VERSION}
+    run.stage("data", data_key, [], data_outputs, make_data)
 
     feats = {t: exp / "features" / f"{t}.h5" for t in dirs}
     for t, d in dirs.items():

@@ -2,8 +2,13 @@
 
 Mapping and training are driven in August, the query in October (lower sun from another
 direction, autumn foliage, longer exposure), the time-gap query years later in rain
-(overcast light, fog, wet road, low contrast, long exposure). Values are linear factors on
-the rendered colour (0-1); noise sigmas are in the same unit (1/255 = one grey level).
+(overcast light, fog, wet road, low contrast, long exposure). Foliage moves in the wind:
+``sway`` is the amplitude of a smooth world-anchored warp of leaf textures (in texture
+units, about 5 m each: 0.01-0.018 is 5-9 cm), ``sway_phase`` its phase at the first frame;
+the phase advances by ``SWAY_PHASE_PER_FRAME`` per frame, so leaves never line up exactly
+between frames or traverses (SIFT on trees is unstable, as on real foliage). Values are
+linear factors on the rendered colour (0-1); noise sigmas are in the same unit (1/255 = one
+grey level).
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ CONDITIONS: dict[str, dict] = {
         sun_strength=0.75,
         ambient=0.42,
         season=0.0,
+        sway=0.01,
+        sway_phase=0.0,
         fog_density=0.0025,
         haze=(0.72, 0.78, 0.86),
         wet=0.0,
@@ -42,6 +49,8 @@ CONDITIONS: dict[str, dict] = {
         sun_strength=0.72,
         ambient=0.44,
         season=0.0,
+        sway=0.012,
+        sway_phase=2.0,
         fog_density=0.003,
         haze=(0.74, 0.79, 0.86),
         wet=0.0,
@@ -60,6 +69,8 @@ CONDITIONS: dict[str, dict] = {
         sun_strength=0.62,
         ambient=0.40,
         season=0.8,
+        sway=0.018,
+        sway_phase=4.0,
         fog_density=0.004,
         haze=(0.70, 0.72, 0.76),
         wet=0.0,
@@ -78,6 +89,8 @@ CONDITIONS: dict[str, dict] = {
         sun_strength=0.12,
         ambient=0.72,
         season=0.15,
+        sway=0.015,
+        sway_phase=5.5,
         fog_density=0.012,
         haze=(0.58, 0.60, 0.63),
         wet=1.0,
@@ -95,6 +108,7 @@ CONDITIONS: dict[str, dict] = {
 AUTO_EXPOSURE_SIGMA = 0.07  # frame-to-frame auto-exposure wander (log gain, AR(1))
 CAMERA_GAIN_SIGMA = 0.04  # per-camera gain offset (log)
 JPEG_QUALITY = 88
+SWAY_PHASE_PER_FRAME = 0.6  # radians per frame (about 1 m): gusts at a few Hz
 
 
 def exposure_series(rng: np.random.Generator, n: int, corr: float = 0.95) -> np.ndarray:

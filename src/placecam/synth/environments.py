@@ -22,7 +22,8 @@ class Environment:
     ground: str  # texture layer of the roadside ground
     segments: dict[str, float] = field(default_factory=dict)  # kind -> weight
     seg_len: tuple[float, float] = (25.0, 80.0)
-    trucks_per_km: float = 0.0  # parked trucks per side
+    trucks_per_km: float = 0.0  # parked trucks per side (the same in every traverse)
+    parked_per_km: float = 0.0  # parked cars per side, drawn anew for every traverse
     poles_every_m: float = 0.0
     distant: bool = False
     max_curvature: float = 1 / 400.0
@@ -90,6 +91,7 @@ ENVIRONMENTS: dict[str, Environment] = {
         poles_every_m=25.0,
         max_curvature=1 / 300.0,
         gnss_dropout_per_km=3.0,
+        parked_per_km=25.0,
         traffic_per_km=8.0,
     ),
     "university": Environment(
@@ -107,6 +109,7 @@ ENVIRONMENTS: dict[str, Environment] = {
         poles_every_m=30.0,
         max_curvature=1 / 300.0,
         gnss_dropout_per_km=1.5,
+        parked_per_km=15.0,
         traffic_per_km=4.0,
     ),
     "suburban": Environment(
@@ -124,6 +127,7 @@ ENVIRONMENTS: dict[str, Environment] = {
         poles_every_m=35.0,
         max_curvature=1 / 300.0,
         gnss_dropout_per_km=1.0,
+        parked_per_km=35.0,
         traffic_per_km=3.0,
     ),
 }

@@ -101,12 +101,12 @@ class MeshBuilder:
             normal=np.array([n2[0], n2[1], 0.0]),
         )
 
-    def ground(self, s, pts, layer, z=0.0, tint=(1, 1, 1), grime=0.0, uv_scale=None):
+    def ground(self, s, pts, layer, z=0.0, tint=(1, 1, 1), grime=0.0, uv_scale=None, mat=0.0):
         """Horizontal quad from 4 xy points (counter-clockwise from above), UV = world xy."""
         su, sv = uv_scale or LAYERS[layer]
         p = np.asarray(pts, np.float64)
         corners = np.c_[p, np.full(4, z)]
-        self.quad(s, corners, p / [su, sv], layer, tint, 0.0, grime, normal=UP)
+        self.quad(s, corners, p / [su, sv], layer, tint, mat, grime, normal=UP)
 
     def box(
         self,
@@ -124,6 +124,7 @@ class MeshBuilder:
         grime=0.0,
         roof_layer=None,
         side_layer=None,
+        mat=0.0,
     ):
         """An oriented box: footprint centred at centre_xy, long axis along ``heading``."""
         t = np.array([np.cos(heading), np.sin(heading)])
@@ -134,9 +135,19 @@ class MeshBuilder:
         for i in range(4):
             lay = layer if (i % 2 == 0 or side_layer is None) else side_layer
             self.wall(
-                s, p[i], p[(i + 1) % 4], z0, z1, lay, u_off + 0.37 * i, v_off, tint, grime=grime
+                s,
+                p[i],
+                p[(i + 1) % 4],
+                z0,
+                z1,
+                lay,
+                u_off + 0.37 * i,
+                v_off,
+                tint,
+                grime=grime,
+                mat=mat,
             )
-        self.ground(s, p, roof_layer or layer, z=z1, tint=tint)
+        self.ground(s, p, roof_layer or layer, z=z1, tint=tint, mat=mat)
 
     def build(self, alpha: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vertices [V x 14] float32, chunk ids [C], first vertex of each chunk [C + 1]).

@@ -39,16 +39,23 @@ _SCENE_FS = """
 #version 330
 uniform sampler2DArray tex;
 uniform vec3 sun; uniform float sun_strength; uniform float ambient;
-uniform float season; uniform float noise_layer; uniform vec3 haze; uniform float fog_density; uniform float wet;
+uniform float season; uniform float sway; uniform float sway_phase; uniform float noise_layer; uniform vec3 haze; uniform float fog_density; uniform float wet;
 in vec3 v_world; in vec3 v_nrm; in vec2 v_uv; flat in float v_layer; in vec3 v_tint;
 flat in float v_mat; in float v_grime; in float v_dist;
 out vec4 f_color;
 void main() {
-    vec4 c = texture(tex, vec3(v_uv, v_layer));
     float flags = floor(v_mat + 1e-4);
     float autumn = fract(v_mat + 1e-4) * 1000.0;
     bool foliage = mod(flags, 2.0) > 0.5;
     bool alpha = mod(floor(flags / 2.0), 2.0) > 0.5;
+    vec2 uv = v_uv;
+    if (foliage && sway > 0.0) {
+        // leaves in the wind: a smooth world-anchored warp of the foliage texture whose phase
+        // changes from frame to frame and traverse to traverse (foliage never matches exactly)
+        uv += sway * vec2(sin(dot(v_world, vec3(2.3, 1.7, 2.9)) + sway_phase),
+                          sin(dot(v_world, vec3(-1.9, 2.6, 2.1)) + 1.37 * sway_phase));
+    }
+    vec4 c = texture(tex, vec3(uv, v_layer));
     if (alpha && c.a < 0.5) discard;
     vec3 col = c.rgb * v_tint;
     if (foliage) {
@@ -58,9 +65,11 @@ void main() {
     }
     vec3 n = normalize(v_nrm);
     if (v_grime > 0.0) {
-        // world-anchored stains: unique per place, one lookup in the grey noise layer
+        // world-anchored stains: two scales of the grey noise layer, 4.8 m and 58 m periods
+        // (not commensurate), so the pattern does not repeat along a street
         vec2 w = abs(n.z) > 0.5 ? v_world.xy : vec2(v_world.x + v_world.y, v_world.z);
-        float g = texture(tex, vec3(w * 0.21, noise_layer)).r;
+        float g = texture(tex, vec3(w * 0.21, noise_layer)).r
+                + 0.8 * (texture(tex, vec3(w * 0.0173 + 0.31, noise_layer)).r - 0.5);
         col *= 1.0 + v_grime * 0.9 * (g - 0.5);
     }
     float ndl = dot(n, sun);
@@ -271,6 +280,8 @@ class Renderer:
             p["far"].value = self.far
             for name in ("sun_strength", "ambient", "season", "fog_density", "wet"):
                 p[name].value = float(cond[name])
+            for name in ("sway", "sway_phase"):  # no wind unless the conditions say so
+                p[name].value = float(cond.get(name, 0.0))
             p["sun"].value = tuple(float(v) for v in cond["sun"])
             p["haze"].value = tuple(float(v) for v in cond["haze"])
             p["tex"].value = 0

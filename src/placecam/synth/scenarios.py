@@ -75,6 +75,7 @@ SCENARIOS: dict[str, Scenario] = {
         tuple((f"log{i + 1}", env, 2000.0) for i, env in enumerate(ENV_ORDER)),
         slice_m=1000.0,
         timegap_range=(0.0, 1000.0),
-        size=(480, 360),
+        # 360x270 keeps the 10 km experiment (124,000 images) inside 90 minutes on 2 cores
+        size=(360, 270),
     ),
 }

@@ -301,7 +301,7 @@ class World:
             if kind == "fence_field":
                 self._add(kind="fence", side=sd, s0=s0, s1=s1, d=side * (edge + 3.0))
             else:
-                for _ in range(max(1, int((s1 - s0) / 60))):
+                for _ in range(max(1, int((s1 - s0) / 25))):
                     self._add(
                         kind="sign",
                         side=sd,
@@ -576,9 +576,9 @@ class World:
                 "hedge",
                 u_off=s / 6.0,
                 roof_layer="hedge",
+                mat=FOLIAGE + 0.75 * 0.001,  # season's colour and wind, as tree crowns
             )
             s = b
-        # (hedges take the season's colour through the foliage flag of their texture tint)
 
     def _mesh_fence(self, mb, o, later):
         side = 1 if o["side"] == "left" else -1

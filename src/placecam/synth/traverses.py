@@ -13,7 +13,8 @@ same whatever else is generated. Magnitudes (documented in docs/synth.md):
 * GNSS prior: correlated error (sigma ``gnss_sigma_m`` per axis, ~50 m correlation) plus
   0.3 m white noise; dropouts of 10-60 frames at a per-environment rate;
 * traffic: vehicles in the adjacent lanes overtaking, being overtaken or oncoming, different
-  in every traverse.
+  in every traverse;
+* parked cars at the kerb (urban, university, suburban): a new set in every traverse.
 """
 
 from __future__ import annotations
@@ -27,6 +28,13 @@ from .environments import ENVIRONMENTS
 from .rig import RIG_HEIGHT_M
 from .scene import World
 
+# length, width, height of the box vehicles (moving traffic and parked cars)
+VEHICLE_SIZES_M = {
+    "car": (4.6, 1.8, 1.5),
+    "van": (5.5, 2.0, 2.4),
+    "truck": (11.0, 2.5, 3.8),
+    "bus": (12.0, 2.5, 3.2),
+}
 SLAM_POS_SIGMA_M = (0.03, 0.03, 0.02)
 SLAM_ROT_SIGMA_DEG = (0.05, 0.05, 0.1)  # roll, pitch, yaw
 TRAVERSE_INDEX = {"mapping": 0, "training": 1, "query": 2, "query_timegap": 3}
@@ -140,7 +148,7 @@ def plan_traverse(
     plan = TraversePlan(
         name, s, d, timestamps, speed, true, written, velocity, gnss, dropouts=dropouts, lanes=lanes
     )
-    plan.vehicles = _traffic(rng, world, plan)
+    plan.vehicles = _traffic(rng, world, plan) + _parked_cars(rng, world, plan)
     return plan
 
 
@@ -209,12 +217,7 @@ def _traffic(rng, world: World, plan: TraversePlan) -> list[dict]:
         env = world.env_at(s[i])[0]
         if rng.random() < env.traffic_per_km / 1000.0:
             kind = rng.choice(["car", "van", "truck", "bus"], p=[0.5, 0.2, 0.2, 0.1])
-            length, width, height = {
-                "car": (4.6, 1.8, 1.5),
-                "van": (5.5, 2.0, 2.4),
-                "truck": (11.0, 2.5, 3.8),
-                "bus": (12.0, 2.5, 3.2),
-            }[kind]
+            length, width, height = VEHICLE_SIZES_M[kind]
             ego_d = plan.d[i]
             opts = []
             for k in range(env.lanes):
@@ -251,11 +254,60 @@ def _traffic(rng, world: World, plan: TraversePlan) -> list[dict]:
     return out
 
 
+def _parked_cars(rng, world: World, plan: TraversePlan) -> list[dict]:
+    """Cars parked at the kerb on both sides: a new set in every traverse (a street is never
+    parked the same way twice), about ``parked_per_km`` per side of each environment (gaps
+    drawn at that rate, plus the car's own length). A spot next to a persistent parked truck
+    or a pole of the same side is left free."""
+    out = []
+    s0, s1 = float(plan.s[0]), float(plan.s[-1])
+    for side, name in ((1.0, "left"), (-1.0, "right")):
+        blocked = sorted(
+            (o["s"] - o["length"] / 2 - 1.0, o["s"] + o["length"] / 2 + 1.0)
+            if o["kind"] == "truck"
+            else (o["s"] - 0.5, o["s"] + 0.5)
+            for o in world.objects
+            if o["kind"] in ("truck", "pole") and o.get("side") == name
+        )
+        s = s0
+        while s < s1:
+            env = world.env_at(s)[0]
+            if env.parked_per_km <= 0:
+                s += 5.0
+                continue
+            s += float(rng.exponential(1000.0 / env.parked_per_km))
+            kind = str(rng.choice(["car", "van"], p=[0.8, 0.2]))
+            length, width, height = VEHICLE_SIZES_M[kind]
+            tint = [float(v) for v in rng.uniform(0.15, 1.0, 3)]
+            env = world.env_at(s)[0]
+            lo, hi = s - length / 2, s + length / 2
+            if s >= s1 or env.parked_per_km <= 0 or any(a < hi and lo < b for a, b in blocked):
+                continue
+            out.append(
+                {
+                    "kind": kind,
+                    "direction": "parked",
+                    "d_m": round(float(side * (env.median / 2 + env.lanes * env.lane_w + 1.2)), 3),
+                    "s_m": round(s, 2),
+                    "length_m": length,
+                    "width_m": width,
+                    "height_m": height,
+                    "tint": tint,
+                }
+            )
+            s += length + 1.0
+    return out
+
+
 def vehicles_at(plan: TraversePlan, i: int, world: World):
     """(s, d, heading offset, vehicle dict) of the traffic around frame ``i``."""
     t = plan.timestamps[i] / 1e6
     out = []
     for v in plan.vehicles:
+        if v["direction"] == "parked":
+            if abs(v["s_m"] - plan.s[i]) < 150:
+                out.append((v["s_m"], v["d_m"], 0.0, v))
+            continue
         if v["frame"] > i:
             continue
         rel = v["rel0_m"] + v["vrel_mps"] * (t - v["t0_s"])

@@ -24,11 +24,23 @@ import pandas as pd
 
 from ..dataset import Frame, Traverse
 from ..errors import InputError
-from ..fileio import write_json, write_table
+from ..fileio import read_json, write_json, write_table
 from ..kapture_io import write_trajectories, write_traverse
-from .conditions import CAMERA_GAIN_SIGMA, CONDITIONS, JPEG_QUALITY, exposure_series
+from .conditions import (
+    CAMERA_GAIN_SIGMA,
+    CONDITIONS,
+    JPEG_QUALITY,
+    SWAY_PHASE_PER_FRAME,
+    exposure_series,
+)
 from .mesh import MeshBuilder
-from .rig import CALIB_POS_SIGMA_M, CALIB_ROT_SIGMA_DEG, CAMERA_NAMES, RIG_ID, make_rig
+from .rig import (
+    CALIB_POS_SIGMA_M,
+    CALIB_ROT_SIGMA_DEG,
+    CAMERA_NAMES,
+    RIG_ID,
+    make_rig,
+)
 from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario
 from .scene import CHUNK_M, MARGIN_BEFORE, World, vehicle
 from .traverses import (
@@ -45,6 +57,9 @@ log = logging.getLogger(__name__)
 MAPPING_MARGIN_M = 20.0  # the mapping drive starts and ends this far beyond the route
 EPOCH = {"mapping": "2017", "training": "2017", "query": "2017", "query_timegap": "2022"}
 FORMAT_VERSION = 1
+# Bumped whenever the same arguments would render different images (a folder made by another
+# version is not resumed into): 2 = wind in the foliage, parked cars, two-scale stains.
+WORLD_VERSION = 2
 
 
 def build(
@@ -86,8 +101,9 @@ def generate(
 ) -> dict[str, Path]:
     """Generate the synthetic dataset; returns traverse name -> kapture folder.
 
-    ``size`` defaults to the scenario's (640x480 for tiny and demo); ``traverses`` to the
-    scenario's list. The same arguments give the same bytes.
+    ``size`` defaults to the scenario's; ``traverses`` to the scenario's list. The same
+    arguments give the same bytes. A folder generated with other arguments (or by another
+    version of the world, :data:`WORLD_VERSION`) is refused rather than mixed with.
     """
     out = Path(out_dir)
     sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
@@ -100,6 +116,7 @@ def generate(
     out.mkdir(parents=True, exist_ok=True)
     desc = scene_description(sc, seed, world, rig, plans, names, (width, height), gnss_sigma_m)
     desc["length_m_argument"] = None if length_m is None else float(length_m)
+    _check_resumable(out / "scene.json", desc)
     write_json(out / "scene.json", desc)
     write_table(logs_table(world, plans["training"]), out / "logs.csv")
     write_trajectories(
@@ -138,6 +155,31 @@ def generate(
     return result
 
 
+_RESUME_KEYS = (
+    "world_version",
+    "scenario",
+    "seed",
+    "length_m_argument",
+    "image_size",
+    "gnss_sigma_m",
+)
+
+
+def _check_resumable(scene_json: Path, desc: dict) -> None:
+    """Refuse to write into a folder generated with other arguments or another world."""
+    if not scene_json.exists():
+        return
+    old = read_json(scene_json)
+    diff = {k: (old.get(k), desc.get(k)) for k in _RESUME_KEYS if old.get(k) != desc.get(k)}
+    if diff:
+        raise InputError(
+            "the folder holds a dataset generated with other arguments or by another version of "
+            f"the world ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in diff.items())})"
+            "; delete it or choose another folder",
+            scene_json,
+        )
+
+
 def image_name(camera: str, i: int) -> str:
     return f"{camera}/{i:06d}.jpg"
 
@@ -162,18 +204,23 @@ def _render_traverse(renderer, world, rig, plan, name, path, todo, seed, progres
     gain = exposure_series(rng, len(plan.s))
     cam_gain = {c: float(np.exp(rng.normal(0, CAMERA_GAIN_SIGMA))) for c in CAMERA_NAMES}
     t_start = time.perf_counter()
+    parked_cache: dict = {}
     pool = ThreadPoolExecutor(max_workers=2)
     pending = []
     bar = tqdm(todo, desc=f"render {name}", unit="frame", disable=not progress, leave=False)
     try:
         for i in bar:
-            renderer.set_dynamic(_traffic_vertices(world, plan, i))
+            renderer.set_dynamic(_traffic_vertices(world, plan, i, parked_cache))
             rig_from_world = plan.rig_from_world[i]
             for c in CAMERA_NAMES:
                 P = rig.true_cam_from_rig[c] * rig_from_world
                 K = rig.cameras[c].params
                 blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
-                cc = dict(cond, exposure=cond["exposure"] * gain[i] * cam_gain[c])
+                cc = dict(
+                    cond,
+                    exposure=cond["exposure"] * gain[i] * cam_gain[c],
+                    sway_phase=cond.get("sway_phase", 0.0) + SWAY_PHASE_PER_FRAME * i,
+                )
                 img_seed = (
                     seed * 1_000_003
                     + TRAVERSE_INDEX[name] * 100_019
@@ -213,12 +260,18 @@ def _save_jpeg(img: np.ndarray, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _traffic_vertices(world: World, plan: TraversePlan, i: int):
+def _traffic_vertices(world: World, plan: TraversePlan, i: int, cache: dict | None = None):
+    """Vertices of the vehicles around frame ``i``; a parked car's are built once (``cache``)."""
     items = vehicles_at(plan, i, world)
     if not items:
         return None
-    mb = MeshBuilder(1e9, -1e9)
+    parts = []
     for s, d, dh, v in items:
+        key = id(v)
+        if cache is not None and key in cache:
+            parts.append(cache[key])
+            continue
+        mb = MeshBuilder(1e9, -1e9)
         c, _, n, h = world.route.frame(s)
         vehicle(
             mb,
@@ -231,8 +284,11 @@ def _traffic_vertices(world: World, plan: TraversePlan, i: int):
             "paint",
             tuple(v["tint"]),
         )
-    verts, _, _ = mb.build()
-    return verts
+        verts = mb.build()[0]
+        if cache is not None and v["direction"] == "parked":
+            cache[key] = verts
+        parts.append(verts)
+    return np.concatenate(parts)
 
 
 def _write_kapture(path: Path, rig, plan: TraversePlan, name: str) -> None:
@@ -314,7 +370,14 @@ def scene_description(sc: Scenario, seed, world: World, rig, plans, names, size,
             "lanes": plan.lanes,
             "gnss_dropouts": plan.dropouts,
             "moving_vehicles": [
-                {k: v for k, v in veh.items() if k not in ("tint",)} for veh in plan.vehicles
+                {k: v for k, v in veh.items() if k not in ("tint",)}
+                for veh in plan.vehicles
+                if veh["direction"] != "parked"
+            ],
+            "parked_cars": [
+                {k: v for k, v in veh.items() if k not in ("tint", "direction")}
+                for veh in plan.vehicles
+                if veh["direction"] == "parked"
             ],
             "poses_in_trajectories": "lidar-SLAM-like estimate (see truth/)"
             if name == "mapping"
@@ -322,6 +385,7 @@ def scene_description(sc: Scenario, seed, world: World, rig, plans, names, size,
         }
     return {
         "format_version": FORMAT_VERSION,
+        "world_version": WORLD_VERSION,
         "generator": "placecam.synth",
         "scenario": sc.name,
         "seed": int(seed),

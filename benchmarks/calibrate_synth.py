@@ -1,0 +1,94 @@
+"""Difficulty of the synthetic world: single-camera recall per environment, measured with the
+project's own stages (SIFT, maps, localization) on a generated route; no camera selection.
+
+    python benchmarks/calibrate_synth.py [--out experiments/calib_360] [--size 360x270]
+        [--length-m 1000] [--query-step 2] [--results-md benchmarks/results/calibration.md]
+
+Generates the `paper` scenario scaled to ``--length-m`` (mapping and query traverses only;
+resumes if present), then runs :func:`placecam.synth.check.evaluate_stretch` once per log
+(each log's query frames, every ``--query-step``-th, against a map of the mapping frames
+within 30 m of the log) and writes recall at (0.25 m, 2 deg), median translation error and
+median inliers per environment and camera, beside the paper's static camera.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from common import RESULTS, machine
+from placecam.report.paper import paper_table1
+from placecam.synth import generate
+from placecam.synth.check import evaluate_stretch, figures
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="experiments/calib_360")
+    ap.add_argument("--size", default="360x270")
+    ap.add_argument("--length-m", type=float, default=1000.0)
+    ap.add_argument("--query-step", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--results-md", default=str(RESULTS / "calibration.md"))
+    a = ap.parse_args()
+    size = tuple(int(v) for v in a.size.lower().split("x"))
+    out = Path(a.out)
+    t0 = time.perf_counter()
+    generate(out, "paper", 0, a.length_m, size, ["mapping", "query"], progress=False)
+    t_gen = time.perf_counter() - t0
+    logs = json.loads((out / "scene.json").read_text())["logs"]
+    rows = []
+    t0 = time.perf_counter()
+    for lg in logs:
+        r = pd.DataFrame(evaluate_stretch(out, s_range=(lg["s_start_m"], lg["s_end_m"]),
+                                          query_step=a.query_step, workers=a.workers))
+        r["env"] = lg["env"]
+        rows.append(r)
+    t_loc = time.perf_counter() - t0
+    f = figures(pd.concat(rows, ignore_index=True))
+    rec = f.recall_pct.unstack()
+    rec["best"] = rec.max(axis=1)
+    p = paper_table1()
+    p = p[p.method == "Static cam"]
+    rec["paper Static cam"] = rec.index.map(dict(zip(p.env.str.lower(), p.r025, strict=True)))
+    order = [lg["env"] for lg in logs]
+    rec = rec.reindex(order)
+    terr = f.median_t_err_m.unstack().reindex(order)
+    inl = f.median_inliers.unstack().reindex(order)
+    cams = [c for c in terr.columns]
+    lines = [
+        f"## Difficulty of the synthetic world at {a.size} (`benchmarks/calibrate_synth.py`)",
+        "",
+        "Command: `python " + " ".join(shlex.quote(x) for x in sys.argv) + "`  ",
+        f"Machine: {machine()}; generation {t_gen / 60:.1f} min, stages {t_loc / 60:.1f} min.",
+        "",
+        f"`paper` scenario scaled to {a.length_m / 1000:g} km, query traverse (October) against "
+        f"the mapping traverse (August), one query frame in {a.query_step}, single cameras. "
+        "Recall (%) at (0.25 m, 2 deg); median translation error (m, failures infinite) and "
+        "median inliers per image.",
+        "",
+        "| env | " + " | ".join(cams) + " | best | paper Static cam | median t_err "
+        + " / ".join(cams) + " | median inliers " + " / ".join(cams) + " |",
+        "|---|" + "---:|" * (len(cams) + 4),
+    ]
+    for env in order:
+        lines.append(
+            f"| {env} | " + " | ".join(f"{rec.loc[env, c]:.0f}" for c in cams)
+            + f" | {rec.loc[env, 'best']:.0f} | {rec.loc[env, 'paper Static cam']:.1f} | "
+            + " / ".join(f"{terr.loc[env, c]:.2f}" for c in cams) + " | "
+            + " / ".join(f"{inl.loc[env, c]:.0f}" for c in cams) + " |"
+        )
+    text = "\n".join(lines) + "\n"
+    print(text)
+    Path(a.results_md).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.results_md).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
