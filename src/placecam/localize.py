@@ -12,11 +12,13 @@ back to the ground-truth positions of its trajectories (an oracle prior; a warni
 with ``conf["prior"] = "pose"`` forcing that. A frame without a prior fails with that reason;
 a dataset with neither GNSS nor poses is an :class:`InputError`.
 
-Deploy mode (``selection=selection.json``): each frame is assigned to the place whose centre
-is nearest to its prior, and only the place's chosen camera is localized (no GPnP rows).
+Deploy mode (``selection=selection.json``, read by :mod:`placecam.deploy`): each frame is
+assigned to its place from its prior, and only the place's chosen camera is localized (no GPnP
+rows).
 
 Outputs: the results table ``out_results`` (DESIGN.md schema + ``error`` and ``frame``), and
-kapture trajectories next to it, ``<stem>_kapture/<camera>/`` (and ``gpnp/`` with rigs.txt),
+kapture trajectories next to it (:mod:`placecam.kapture_results`), ``<stem>_kapture/<camera>/``
+(and ``gpnp/`` with rigs.txt),
 each a kapture dataset that ``kapture_evaluate.py`` scores against the query dataset. A
 checkpoint ``<out_results>.partial.jsonl`` holds finished frames, so a killed run resumes.
 """
@@ -26,7 +28,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import time
 from collections import OrderedDict
 from concurrent.futures import as_completed
@@ -37,10 +38,12 @@ import pandas as pd
 
 from . import features as features_mod
 from . import matching, pairs, pnp
+from .deploy import assign_places, load_selection
 from .errors import InputError, StageError
 from .features import merge_conf, quiet_colmap
 from .fileio import write_table
 from .geometry import Pose, pose_errors
+from .kapture_results import write_kapture_results
 from .parallel import limit_blas_threads, one_blas_thread, process_pool
 from .results import GPNP, RESULT_COLUMNS, failure_row, validate_results
 
@@ -343,49 +346,6 @@ def _run_local(job: dict) -> list[dict]:
 
 
 # --------------------------------------------------------------------------------------------
-# Selection (deploy mode)
-
-
-def load_selection(path: str | Path) -> dict:
-    from .fileio import read_json
-
-    path = Path(path)
-    sel = read_json(path, "selection file")
-    if not sel.get("places"):
-        raise InputError("the selection has no places", path)
-    for i, p in enumerate(sel["places"]):
-        for k in ("place_id", "centre_xyz", "chosen_camera"):
-            if k not in p:
-                raise InputError(f"place without {k!r}", path, f"places[{i}]")
-    return sel
-
-
-def assign_places(selection: dict, prior_xyz: np.ndarray) -> np.ndarray:
-    """Index into ``selection["places"]`` of each prior [N x 3]; -1 = no place (off the route).
-
-    A full placecam selection (with ``route_xyz``/``route_s``) uses the route-based assignment
-    of :func:`placecam.places.assign_places` (nearest place centre along the route, off-route
-    priors beyond ``max_offroute_m`` get no place); a minimal one (places with ``centre_xyz``
-    only) the place whose centre is nearest horizontally.
-    """
-    prior = np.atleast_2d(np.asarray(prior_xyz, np.float64))
-    if "route_xyz" in selection and "route_s" in selection:
-        from .places import Places, Route
-        from .places import assign_places as assign_on_route
-
-        pl = selection["places"]
-        places = Places(Route(np.array(selection["route_xyz"], float),
-                              np.array(selection["route_s"], float)),
-                        np.array([p["s_start_m"] for p in pl], float),
-                        np.array([p["s_end_m"] for p in pl], float))
-        idx, _, _ = assign_on_route(places, prior, float(selection.get("max_offroute_m", 30.0)))
-        return idx
-    centres = np.array([p["centre_xyz"] for p in selection["places"]], np.float64)
-    d = np.linalg.norm(prior[:, None, :2] - centres[None, :, :2], axis=2)
-    return np.argmin(d, axis=1)
-
-
-# --------------------------------------------------------------------------------------------
 # Main
 
 
@@ -664,56 +624,3 @@ def _to_frame(rows: list[dict]) -> pd.DataFrame:
     order[GPNP] = len(order)
     df = df.assign(_o=df["camera"].map(order)).sort_values(["timestamp", "_o"]).drop(columns="_o")
     return df.reset_index(drop=True)
-
-
-def write_kapture_results(df: pd.DataFrame, query, out_dir: Path) -> Path:
-    """Successful estimates as kapture datasets, one per camera (``out_dir/<camera>/``) and
-    ``out_dir/gpnp/`` (rig poses + rigs.txt), each with sensors and records of its images and
-    ``image_list.txt``, so that kapture-localization scores exactly the rows of the table::
-
-        kapture_evaluate.py -i OUT/FL -gt QUERY_DIR -l OUT/FL/image_list.txt
-    """
-    import shutil
-
-    import kapture
-    from kapture.io.csv import kapture_to_dir
-
-    tmp = out_dir.with_name(out_dir.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    fr_by_ts = query.frame_by_timestamp()
-    for cam, g in df.groupby("camera"):
-        sensors = kapture.Sensors()
-        records = kapture.RecordsCamera()
-        traj = kapture.Trajectories()
-        rigs = None
-        if cam == GPNP:
-            rigs = kapture.Rigs()
-            rid = query.rig_id or "rig"
-            for c, p in query.cam_from_rig.items():
-                rigs[rid, c] = kapture.PoseTransform(r=p.qvec.tolist(), t=p.tvec.tolist())
-            used = sorted(query.cam_from_rig)
-        else:
-            used = [cam]
-        for c in used:
-            k = query.cameras[c]
-            sensors[c] = kapture.Camera(k.model, [k.width, k.height, *k.params.tolist()], name=c)
-        for r in g.itertuples(index=False):
-            fr = fr_by_ts[int(r.timestamp)]
-            for c in used:
-                if c in fr.images:
-                    records[int(r.timestamp), c] = fr.images[c]
-            if r.success:
-                dev = (query.rig_id or "rig") if cam == GPNP else cam
-                traj[int(r.timestamp), dev] = kapture.PoseTransform(
-                    r=[r.qw, r.qx, r.qy, r.qz], t=[r.tx, r.ty, r.tz])
-        kd = kapture.Kapture(sensors=sensors, rigs=rigs, records_camera=records,
-                             trajectories=traj)
-        kapture_to_dir(str(tmp / str(cam)), kd)
-        # the images this camera's rows cover, for kapture_evaluate.py --image-list
-        names = sorted(n for _, _, n in kapture.flatten(records))
-        (tmp / str(cam) / "image_list.txt").write_text("".join(n + "\n" for n in names))
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    if tmp.exists():
-        os.replace(tmp, out_dir)
-    return out_dir
