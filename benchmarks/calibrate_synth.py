@@ -23,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from common import RESULTS, machine
-from placecam.report.paper import paper_table1
+from placecam.report.paper import paper_static_recall
 from placecam.synth import generate
 from placecam.synth.check import evaluate_stretch, figures
 
@@ -54,14 +54,12 @@ def main() -> None:
     f = figures(pd.concat(rows, ignore_index=True))
     rec = f.recall_pct.unstack()
     rec["best"] = rec.max(axis=1)
-    p = paper_table1()
-    p = p[p.method == "Static cam"]
-    rec["paper Static cam"] = rec.index.map(dict(zip(p.env.str.lower(), p.r025, strict=True)))
+    rec["paper Static cam"] = rec.index.map(paper_static_recall())
     order = [lg["env"] for lg in logs]
     rec = rec.reindex(order)
     terr = f.median_t_err_m.unstack().reindex(order)
     inl = f.median_inliers.unstack().reindex(order)
-    cams = [c for c in terr.columns]
+    cams = list(terr.columns)
     lines = [
         f"## Difficulty of the synthetic world at {a.size} (`benchmarks/calibrate_synth.py`)",
         "",

@@ -21,7 +21,7 @@ from placecam.evaluate import camera_recall, failures_markdown, summary_markdown
 from placecam.pipeline import run_experiment
 from placecam.report.paper import (
     failures_side_by_side,
-    paper_table1,
+    paper_static_recall,
     table1_side_by_side,
     table2_side_by_side,
 )
@@ -44,9 +44,7 @@ def camera_table(ev, results) -> str:
     static camera: the difficulty of the synthetic world, camera by camera."""
     rec = camera_recall(ev, results, 0)
     envs = {str(r.log): str(r.env) for r in ev.slices.drop_duplicates("log").itertuples()}
-    p = paper_table1()
-    static = {e.lower(): v for e, v in zip(p[p.method == "Static cam"].env,
-                                          p[p.method == "Static cam"].r025, strict=True)}
+    static = paper_static_recall()
     rec.insert(0, "env", [envs.get(lg, "") for lg in rec.index])
     rec["best"] = rec.drop(columns="env").max(axis=1)
     rec["paper Static cam"] = [static.get(e, "") for e in rec["env"]]

@@ -22,6 +22,14 @@ def paper_table1() -> pd.DataFrame:
     return _read("paper_table1.csv")
 
 
+def paper_static_recall() -> dict[str, float]:
+    """The paper's static camera: recall (%) at (0.25 m, 2 deg) per environment (lower case),
+    the figure a synthetic world's best single camera is held against."""
+    p = paper_table1()
+    p = p[p["method"] == "Static cam"]
+    return dict(zip(p["env"].str.lower(), p["r025"].astype(float), strict=True))
+
+
 def paper_table2() -> pd.DataFrame:
     return _read("paper_table2.csv")
 

@@ -621,10 +621,9 @@ class World:
 
     def _mesh_pole(self, mb, o, later):
         c = self.route.to_world(o["s"], o["d"])
-        _, _, _, h = self.route.frame(o["s"])
+        _, _, n, h = self.route.frame(o["s"])
         mb.box(o["s"], c, float(h), 0.22, 0.22, 0.0, 7.5, "paint", tint=(0.45, 0.45, 0.48))
         side = 1 if o["d"] > 0 else -1
-        _, _, n, _ = self.route.frame(o["s"])
         mb.box(
             o["s"],
             c - side * 1.0 * n,
@@ -638,8 +637,7 @@ class World:
         )
 
     def _mesh_post(self, mb, o, later):
-        c, _, _, h = self.route.frame(o["s"])
-        _, _, n, _ = self.route.frame(o["s"])
+        c, _, n, h = self.route.frame(o["s"])
         p = c + o["d"] * n
         mb.box(o["s"], p, float(h), 0.15, 0.15, 0.0, 0.8, "paint", tint=(0.55, 0.55, 0.5))
         mb.box(

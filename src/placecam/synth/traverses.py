@@ -262,13 +262,13 @@ def _parked_cars(rng, world: World, plan: TraversePlan) -> list[dict]:
     out = []
     s0, s1 = float(plan.s[0]), float(plan.s[-1])
     for side, name in ((1.0, "left"), (-1.0, "right")):
-        blocked = sorted(
+        blocked = [
             (o["s"] - o["length"] / 2 - 1.0, o["s"] + o["length"] / 2 + 1.0)
             if o["kind"] == "truck"
             else (o["s"] - 0.5, o["s"] + 0.5)
             for o in world.objects
             if o["kind"] in ("truck", "pole") and o.get("side") == name
-        )
+        ]
         s = s0
         while s < s1:
             env = world.env_at(s)[0]
