@@ -12,6 +12,7 @@ import pytest
 from placecam.geometry import Pose, pose_errors
 from placecam.synth import SCENARIOS, build, generate
 from placecam.synth.rig import CAMERA_NAMES
+from placecam.synth.writer import WORLD_VERSION
 
 KAPTURE_FILES = [
     "sensors.txt",
@@ -82,6 +83,22 @@ def test_plans_have_1m_frames_lane_offsets_and_noisy_gnss_with_dropouts():
     assert diff.max() > 1.0 and np.median(diff) < 4.0
 
 
+def test_later_drives_keep_within_3m_of_the_mapping_drive_on_multi_lane_roads():
+    # the paper route's highway has three lanes a side (3.7 m): a lane change between
+    # traverses moves the car by 1-3 m, never by a whole lane or two
+    _, world, plans = build("paper", seed=0, length_m=2500)
+    m = plans["mapping"]
+    engaged = 0
+    for name in ("training", "query", "query_timegap"):
+        p = plans[name]
+        diff = np.abs(p.d - np.interp(p.s, m.s, m.d))
+        assert diff.max() <= 3.0 + 1e-9, name
+        on_highway = np.array([e.name == "highway" for e in world.env_at(p.s)])
+        # another lane than the mapping drive's: the bound holds the car 3 m off it
+        engaged += int(np.sum(diff[on_highway] > 2.99))
+    assert engaged > 100
+
+
 def test_mapping_poses_carry_centimetre_slam_error_and_others_are_exact():
     _, _, plans = build("tiny", seed=0)
     m = plans["mapping"]
@@ -106,6 +123,45 @@ def test_same_layout_for_every_traverse_and_timegap_changes_some_facades():
     layers17 = np.bincount(o17[0][:, 8].astype(int), minlength=32)
     layers22 = np.bincount(o22[0][:, 8].astype(int), minlength=32)
     assert np.abs(layers17 - layers22).sum() > 100  # facades re-clad with other layers
+
+
+def test_roadside_structure_per_environment_overpasses_billboards_car_parks_furniture():
+    from placecam.synth.scenarios import SCENARIOS
+    from placecam.synth.scene import World
+
+    sc = SCENARIOS["paper"]
+    world = World.generate(0, list(sc.logs), sc.layout)
+    objs = world.objects
+
+    def count(kind, env):
+        return sum(1 for o in objs if o["kind"] == kind and world.env_at(o["s"])[0].name == env)
+
+    # an overpass every ~700 m (x 0.6-1.4) over the 2 km highway log, billboards beside it
+    assert 2 <= count("overpass", "highway") <= 5
+    assert count("billboard", "highway") >= 6
+    # every car park is paved, and holds a parked car per 5 m (airport) or 12 m (urban lot)
+    lots = [g for g in world.segments if g["kind"] in ("parking", "lot")]
+    assert any(g["env"] == "airport" and g["kind"] == "parking" for g in lots)
+    for g in lots:
+        paved = [
+            o
+            for o in objs
+            if o["kind"] == "lot"
+            and o["side"] == g["side"]
+            and abs(o["s0"] - g["s_start_m"]) < 0.01
+        ]
+        assert len(paved) == 1, g
+        cars = [
+            o
+            for o in objs
+            if o["kind"] == "car"
+            and o["side"] == g["side"]
+            and g["s_start_m"] <= o["s"] <= g["s_end_m"]
+        ]
+        per = 5 if g["kind"] == "parking" else 12
+        assert len(cars) == int((g["s_end_m"] - g["s_start_m"]) / per), g
+    # kerbside furniture: ~9 m apart (x 0.4-1.6) on both urban sidewalks
+    assert 2 * 2000 / 9 * 0.8 < count("furniture", "urban") < 2 * 2000 / 9 * 1.2
 
 
 def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():
@@ -342,9 +398,22 @@ def test_same_arguments_give_identical_bytes_and_a_rerun_renders_nothing(tmp_pat
         generate(a, "tiny", seed=5, length_m=10, size=(160, 120), progress=False)
     scene = json.loads((a / "scene.json").read_text())
     (a / "scene.json").write_text(json.dumps({**scene, "world_version": 1}))
-    with pytest.raises(InputError, match="world_version: 1 there, 2 now"):
+    with pytest.raises(InputError, match=f"world_version: 1 there, {WORLD_VERSION} now"):
         generate(a, "tiny", seed=5, length_m=10, size=(128, 96), progress=False)
     assert img.stat().st_mtime_ns == before
+    # frames=: a calibration run renders a few frames; a later full call renders the rest,
+    # the same bytes as a full run
+    c = tmp_path / "c"
+    kw = dict(length_m=10, size=(128, 96), traverses=["query"], progress=False)
+    generate(c, "tiny", seed=5, frames={"query": [0, 2]}, **kw)
+    rendered = sorted(p.name for p in (c / "query/sensors/records_data/SR").iterdir())
+    assert rendered == ["000000.jpg", "000002.jpg"]
+    assert (c / "query/sensors/records_camera.txt").read_bytes() == (
+        b / "query/sensors/records_camera.txt"
+    ).read_bytes()
+    generate(c, "tiny", seed=5, **kw)
+    for f in files:
+        assert (c / f).read_bytes() == (b / f).read_bytes(), f
 
 
 def test_cli_synth_writes_a_dataset(tmp_path):
@@ -428,3 +497,13 @@ def test_calibrate_tabulates_single_camera_recall_per_environment(tiny):
     assert fig.loc[("urban", "FL"), "frames"] == 3
     assert fig.loc[("urban", "FL"), "median_t_err_m"] < 0.25
     assert fig.loc[("urban", "FL"), "median_inliers"] >= 30
+
+
+def test_generate_frames_names_a_wrong_traverse_or_frame(tmp_path):
+    from placecam.errors import InputError
+
+    kw = dict(length_m=10, size=(64, 48), traverses=["query"], progress=False)
+    with pytest.raises(InputError, match="'mapping' is not a traverse being generated"):
+        generate(tmp_path / "a", "tiny", frames={"mapping": [0]}, **kw)
+    with pytest.raises(InputError, match="query has 10 frames; no frame 10"):
+        generate(tmp_path / "a", "tiny", frames={"query": [0, 10]}, **kw)

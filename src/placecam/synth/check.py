@@ -58,6 +58,8 @@ def crop_traverse(traverse, keep: list[int], cameras, dest: Path) -> Path:
     for fr in frames:
         for c in fr.images:
             src = Path(traverse.image_path(fr, c)).resolve()
+            if not src.exists():
+                raise InputError(f"frame {fr.timestamp}: image {c} was not rendered", src)
             dst = out.image_path(fr, c)
             dst.parent.mkdir(parents=True, exist_ok=True)
             if dst.exists() or dst.is_symlink():
@@ -67,6 +69,16 @@ def crop_traverse(traverse, keep: list[int], cameras, dest: Path) -> Path:
             except OSError:
                 shutil.copy2(src, dst)
     return dest
+
+
+def stretch_frames(mapping_s, query_s, s_range, query_step: int = 1, margin_m: float = 30.0):
+    """(mapping frame indices, query frame indices) of a stretch: the mapping frames within
+    ``margin_m`` of ``s_range`` (centreline metres; None: the whole route) and every
+    ``query_step``-th query frame inside it; what :func:`run_stages` crops and localizes."""
+    lo, hi = (-np.inf, np.inf) if s_range is None else (float(s_range[0]), float(s_range[1]))
+    m_idx = [k for k in range(len(mapping_s)) if lo - margin_m <= mapping_s[k] <= hi + margin_m]
+    q_idx = [k for k in range(len(query_s)) if lo <= query_s[k] <= hi][:: max(1, int(query_step))]
+    return m_idx, q_idx
 
 
 def run_stages(
@@ -99,9 +111,8 @@ def run_stages(
     qtrav = read_traverse(out_dir / query)
     ms = _route_s(out_dir, scene, "mapping", len(mtrav.frames))
     qs = _route_s(out_dir, scene, query, len(qtrav.frames))
+    m_idx, q_idx = stretch_frames(ms, qs, s_range, query_step, margin_m)
     lo, hi = (-np.inf, np.inf) if s_range is None else (float(s_range[0]), float(s_range[1]))
-    m_idx = [k for k in range(len(ms)) if lo - margin_m <= ms[k] <= hi + margin_m]
-    q_idx = [k for k in range(len(qs)) if lo <= qs[k] <= hi][:: max(1, int(query_step))]
     if not m_idx or not q_idx:
         raise InputError(f"no mapping or {query} frame in s = {lo}..{hi} m", out_dir)
 

@@ -8,7 +8,8 @@ units, about 5 m each: 0.01-0.018 is 5-9 cm), ``sway_phase`` its phase at the fi
 the phase advances by ``SWAY_PHASE_PER_FRAME`` per frame, so leaves never line up exactly
 between frames or traverses (SIFT on trees is unstable, as on real foliage). Values are
 linear factors on the rendered colour (0-1); noise sigmas are in the same unit (1/255 = one
-grey level).
+grey level). ``fog_density`` is the atmosphere's extinction per metre (visibility about
+3 / density: ~3.7 km in August, ~2.3 km on the October day, ~500 m in the rain).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ CONDITIONS: dict[str, dict] = {
         season=0.0,
         sway=0.01,
         sway_phase=0.0,
-        fog_density=0.0025,
+        fog_density=0.0008,
         haze=(0.72, 0.78, 0.86),
         wet=0.0,
         exposure=1.05,
@@ -51,7 +52,7 @@ CONDITIONS: dict[str, dict] = {
         season=0.0,
         sway=0.012,
         sway_phase=2.0,
-        fog_density=0.003,
+        fog_density=0.001,
         haze=(0.74, 0.79, 0.86),
         wet=0.0,
         exposure=1.0,
@@ -71,7 +72,7 @@ CONDITIONS: dict[str, dict] = {
         season=0.8,
         sway=0.018,
         sway_phase=4.0,
-        fog_density=0.004,
+        fog_density=0.0013,
         haze=(0.70, 0.72, 0.76),
         wet=0.0,
         exposure=1.12,
@@ -91,7 +92,7 @@ CONDITIONS: dict[str, dict] = {
         season=0.15,
         sway=0.015,
         sway_phase=5.5,
-        fog_density=0.012,
+        fog_density=0.006,
         haze=(0.58, 0.60, 0.63),
         wet=1.0,
         exposure=1.0,

@@ -25,6 +25,9 @@ class Environment:
     trucks_per_km: float = 0.0  # parked trucks per side (the same in every traverse)
     parked_per_km: float = 0.0  # parked cars per side, drawn anew for every traverse
     poles_every_m: float = 0.0
+    overpass_every_m: float = 0.0  # bridges over the road (0: none)
+    furniture_every_m: float = 0.0  # kerbside bins, hydrants, sign posts, benches (0: none)
+    patches_every_m: float = 0.0  # repaired patches in the road surface (0: none)
     distant: bool = False
     max_curvature: float = 1 / 400.0
     gnss_dropout_per_km: float = 1.0
@@ -33,6 +36,11 @@ class Environment:
     @property
     def half_road(self) -> float:
         return self.lanes * self.lane_w + self.median / 2 + self.shoulder
+
+    @property
+    def half_lanes(self) -> float:
+        """From the centre line to the outer edge of the outer lane (no shoulder)."""
+        return self.median / 2 + self.lanes * self.lane_w
 
 
 ENVIRONMENTS: dict[str, Environment] = {
@@ -46,14 +54,17 @@ ENVIRONMENTS: dict[str, Environment] = {
         speed_mps=25.0,
         ground="grass",
         segments={
-            "field": 0.2,
+            "field": 0.15,
             "sound_wall": 0.2,
-            "trees": 0.35,
+            "trees": 0.25,
             "sign_field": 0.15,
             "fence_field": 0.1,
+            "billboards": 0.15,
         },
         seg_len=(40.0, 140.0),
         poles_every_m=60.0,
+        patches_every_m=4.0,
+        overpass_every_m=700.0,
         distant=True,
         max_curvature=1 / 900.0,
         gnss_dropout_per_km=0.5,
@@ -71,6 +82,7 @@ ENVIRONMENTS: dict[str, Environment] = {
         segments={"field": 0.35, "fence_field": 0.25, "hangar": 0.25, "parking": 0.15},
         seg_len=(40.0, 120.0),
         poles_every_m=45.0,
+        patches_every_m=6.0,
         distant=True,
         max_curvature=1 / 600.0,
         gnss_dropout_per_km=0.5,
@@ -89,6 +101,8 @@ ENVIRONMENTS: dict[str, Environment] = {
         seg_len=(20.0, 60.0),
         trucks_per_km=5.0,
         poles_every_m=25.0,
+        patches_every_m=12.0,
+        furniture_every_m=9.0,
         max_curvature=1 / 300.0,
         gnss_dropout_per_km=3.0,
         parked_per_km=25.0,

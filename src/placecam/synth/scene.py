@@ -14,11 +14,29 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .environments import ENVIRONMENTS, Environment
-from .mesh import ALPHA, FOLIAGE, MeshBuilder
+from .mesh import ALPHA, FOLIAGE, UP, MeshBuilder
 from .route import Route
-from .textures import FACADE_LAYERS
+from .textures import FACADE_LAYERS, LAYERS
 
 CHUNK_M = 20.0
+# kerbside furniture: length (along the kerb), width, height in metres; base colour
+FURNITURE = ("bin", "hydrant", "newsbox", "bench", "signpost", "planter")
+FURNITURE_SIZE_M = {
+    "bin": (0.6, 0.6, 1.0),
+    "hydrant": (0.35, 0.35, 0.8),
+    "newsbox": (0.5, 0.45, 1.1),
+    "bench": (1.8, 0.55, 0.9),
+    "signpost": (0.08, 0.08, 2.7),
+    "planter": (1.2, 1.2, 0.6),
+}
+FURNITURE_COLOUR = {
+    "bin": np.array([0.3, 0.5, 0.35]),
+    "hydrant": np.array([1.0, 0.3, 0.2]),
+    "newsbox": np.array([0.3, 0.45, 1.0]),
+    "bench": np.array([0.6, 0.42, 0.3]),
+    "signpost": np.array([1.0, 1.0, 1.0]),
+    "planter": np.array([0.7, 0.65, 0.6]),
+}
 MARGIN_BEFORE = 200.0  # world extends this far before s = 0 and ...
 MARGIN_AFTER = 500.0  # ... this far beyond the end (front cameras look ahead)
 
@@ -123,6 +141,8 @@ class World:
                 s += length
             self._street_furniture(rng, side, s_lo, s_hi)
         self._distant(rng, s_lo, s_hi)
+        self._overpasses(rng, s_lo, s_hi)
+        self._patches(np.random.default_rng([self.seed, 4]), s_lo, s_hi)
 
     def _add(self, **obj) -> None:
         self.objects.append(obj)
@@ -131,7 +151,9 @@ class World:
         edge = env.half_road + env.sidewalk  # distance of the property line from the centre
         sd = "left" if side > 0 else "right"
 
-        def building(layer, a, b, dnear, depth, h, shop=False, tint=None, alt=True):
+        def building(
+            layer, a, b, dnear, depth, h, shop=False, tint=None, alt=True, shop_layer="shopfront"
+        ):
             changed = alt and rng.random() < 0.3
             self._add(
                 kind="building",
@@ -146,6 +168,7 @@ class World:
                 v=float(rng.uniform(0, 1)),
                 tint=tint or tuple(rng.uniform(0.85, 1.15, 3)),
                 shop=shop,
+                shop_layer=shop_layer,
                 shop_u=float(rng.uniform(0, 1)),
                 changed=bool(changed),
                 alt_layer=FACADE_LAYERS[int(rng.integers(len(FACADE_LAYERS)))],
@@ -210,16 +233,17 @@ class World:
             s = s0
             h = rng.uniform(7, 12) if kind == "blank" else rng.uniform(4, 5.5)
             dn = edge + (0.3 if kind == "blank" else 1.5)
-            layer = "concrete" if kind == "blank" else "barrier"
+            layer = "concrete" if kind == "blank" else "sound_wall"
             while s < s1 - 2:
                 b = min(s + 20, s1)
                 building(
                     layer, s, b, dn, 12 if kind == "blank" else 0.4, h, alt=False, tint=(1, 1, 1)
                 )
                 s = b
-        elif kind == "lot":  # vacant lot / parking: open paved ground, a few persistent cars
+        elif kind in ("lot", "parking"):  # paved ground with persistent parked cars
+            # a vacant lot (urban) has a few; an airport car park is fuller
             self._add(kind="lot", side=sd, s0=s0, s1=s1, d0=edge, d1=edge + 30)
-            for _ in range(int((s1 - s0) / 12)):
+            for _ in range(int((s1 - s0) / (12 if kind == "lot" else 5))):
                 self._add(
                     kind="car",
                     side=sd,
@@ -286,17 +310,31 @@ class World:
             s = s0 + rng.uniform(0, 10)
             while s < s1 - 15:
                 w = min(float(rng.uniform(25, 25)), s1 - s)
-                building(
+                building(  # corrugated sheds with offices, doors and signs along the front
                     "corrugated",
                     s,
                     s + w,
-                    edge + rng.uniform(15, 45),
+                    edge + rng.uniform(8, 30),
                     rng.uniform(25, 50),
                     rng.uniform(8, 14),
                     alt=False,
                     tint=tuple(rng.uniform(0.8, 1.1, 3)),
+                    shop=True,
+                    shop_layer="hangar_front",
                 )
                 s += w + rng.uniform(0, 20)
+        elif kind == "billboards":  # advertising boards on posts, angled to the traffic
+            s = s0 + rng.uniform(0, 20)
+            while s < s1 - 5:
+                self._add(
+                    kind="billboard",
+                    side=sd,
+                    s=float(s),
+                    d=side * (edge + rng.uniform(3, 12)),
+                    u=float(rng.integers(4)) / 4,  # one of the layer's four boards
+                    turn=float(rng.uniform(0.2, 0.8)),
+                )
+                s += rng.uniform(35, 70)
         elif kind in ("fence_field", "sign_field"):
             if kind == "fence_field":
                 self._add(kind="fence", side=sd, s0=s0, s1=s1, d=side * (edge + 3.0))
@@ -310,7 +348,7 @@ class World:
                         u=float(rng.uniform(0, 1)),
                     )
         # "field": nothing but ground (and the distant scenery)
-        if kind in ("field", "fence_field", "sign_field") and rng.random() < 0.5:
+        if kind in ("field", "fence_field", "sign_field", "billboards") and rng.random() < 0.5:
             trees(s0, s1, edge + 30, edge + 60, 25.0)
 
         # parked trucks: persistent, at the kerb, the same in every traverse
@@ -323,7 +361,7 @@ class World:
                     kind="truck",
                     side=sd,
                     s=s,
-                    d=side * (env.median / 2 + env.lanes * env.lane_w + 1.35),
+                    d=side * (env.half_lanes + 1.35),
                     length=float(rng.uniform(7, 10)),
                     tint=tuple(rng.uniform(0.9, 1.0, 3)),
                 )
@@ -350,6 +388,28 @@ class World:
             )
             s += env.poles_every_m * rng.uniform(0.9, 1.1)
 
+        # kerbside furniture on sidewalks: persistent, low, textured clutter near the cameras
+        # (its own generator, so that it leaves the rest of the layout as it was)
+        rng = np.random.default_rng([self.seed, 3, side + 1])
+        s = s_lo
+        while s < s_hi:
+            env = self.env_at(s)[0]
+            if env.furniture_every_m <= 0 or env.sidewalk <= 0:
+                s += 20
+                continue
+            item = FURNITURE[int(rng.integers(len(FURNITURE)))]
+            self._add(
+                kind="furniture",
+                side="left" if side > 0 else "right",
+                item=item,
+                s=float(s),
+                d=side * (env.half_road + rng.uniform(0.5, 1.2)),
+                tint=tuple(rng.uniform(0.6, 1.0, 3) * FURNITURE_COLOUR[item]),
+                facing_road=bool(rng.random() < 0.5),
+                u=float(rng.uniform(0, 1)),
+            )
+            s += env.furniture_every_m * rng.uniform(0.4, 1.6)
+
     def _distant(self, rng, s_lo, s_hi):
         s = s_lo
         while s < s_hi:
@@ -366,6 +426,44 @@ class World:
                     u=float(rng.uniform(0, 1)),
                 )
             s += rng.uniform(40, 90)
+
+    def _patches(self, rng, s_lo, s_hi):
+        """Repaired patches in the asphalt: darker or lighter rectangles across the lanes."""
+        s = s_lo
+        while s < s_hi:
+            env = self.env_at(s)[0]
+            if env.patches_every_m <= 0:
+                s += 20.0
+                continue
+            half = env.half_lanes
+            side = 1 if rng.random() < 0.5 else -1
+            self._add(
+                kind="patch",
+                s=float(s),
+                d=float(side * rng.uniform(env.median / 2 + 0.3, half - 0.3)),
+                length=float(rng.uniform(0.6, 3.5)),
+                width=float(rng.uniform(0.4, 2.5)),
+                turn=float(rng.normal(0, 0.15)),
+                tint=float(rng.choice([0.72, 0.8, 1.18])),
+            )
+            s += env.patches_every_m * rng.uniform(0.3, 1.7)
+
+    def _overpasses(self, rng, s_lo, s_hi):
+        s = s_lo + rng.uniform(0, 300)
+        while s < s_hi:
+            env = self.env_at(s)[0]
+            if env.overpass_every_m <= 0:
+                s += 50.0
+                continue
+            self._add(
+                kind="overpass",
+                s=float(s),
+                half=env.half_road + 12.0,
+                piers=[0.0, env.half_road + 2.0, -(env.half_road + 2.0)],
+                sign=bool(rng.random() < 0.6),
+                u=float(rng.uniform(0, 1)),
+            )
+            s += env.overpass_every_m * rng.uniform(0.6, 1.4)
 
     def effects(self) -> dict:
         """Where each persistent effect is, for scene.json."""
@@ -436,12 +534,12 @@ class World:
                     if dash:
                         d = side * (env.median / 2 + k * env.lane_w)
                         strip(d - 0.07, d + 0.07, "marking", z=0.01, tint=white)
-                d = side * (env.median / 2 + env.lanes * env.lane_w + 0.1)
+                d = side * (env.half_lanes + 0.1)
                 strip(d - 0.08, d + 0.08, "marking", z=0.01, tint=white)
             if env.median > 0:
                 strip(-env.median / 2 + 0.2, env.median / 2 - 0.2, "grass", z=0.02)
-                mb.wall(s, c0 - 0.3 * n0, c1 - 0.3 * n1, 0, 0.9, "barrier")
-                mb.wall(s, c1 + 0.3 * n1, c0 + 0.3 * n0, 0, 0.9, "barrier")
+                mb.wall(s, c0 - 0.3 * n0, c1 - 0.3 * n1, 0, 0.9, "barrier", grime=0.3)
+                mb.wall(s, c1 + 0.3 * n1, c0 + 0.3 * n0, 0, 0.9, "barrier", grime=0.3)
             else:
                 for off in (-0.12, 0.12):
                     strip(off - 0.05, off + 0.05, "marking", z=0.01, tint=(1.0, 0.8, 0.2))
@@ -465,8 +563,8 @@ class World:
         layer, u = (
             (o["alt_layer"], o["alt_u"]) if (later and o["changed"]) else (o["layer"], o["u"])
         )
-        # blank walls stay blank; sound walls (barrier panels) weather a little
-        grime = {"concrete": 0.0, "facade_repetitive": 0.0, "barrier": 0.35}.get(layer, 0.5)
+        # blank walls stay blank; sound walls weather a little
+        grime = {"concrete": 0.0, "facade_repetitive": 0.0, "sound_wall": 0.35}.get(layer, 0.5)
         mb.box(
             sm,
             c,
@@ -487,7 +585,10 @@ class World:
             n = np.array([-np.sin(h), np.cos(h)])
             front = c - side * (depth / 2) * n
             a, b = front - side * (length / 2) * t, front + side * (length / 2) * t
-            mb.wall(sm, a, b, 0.0, 4.5, "shopfront", u_off=o["shop_u"], out=0.05, grime=0.3)
+            lay = o.get("shop_layer", "shopfront")
+            mb.wall(
+                sm, a, b, 0.0, LAYERS[lay][1] * 0.9, lay, u_off=o["shop_u"], out=0.05, grime=0.3
+            )
 
     def _mesh_house(self, mb, o, later):
         side = 1 if o["side"] == "left" else -1
@@ -662,6 +763,104 @@ class World:
         a, b = p + 3.0 * n, p - 3.0 * n  # viewer (looking along +t) sees left = +n
         mb.wall(o["s"], a, b, 3.0, 5.5, "sign", u_off=o["u"], out=0.2)
         mb.wall(o["s"], b, a, 3.0, 5.5, "paint", out=0.2, tint=(0.5, 0.5, 0.5))
+
+    def _mesh_patch(self, mb, o, later):
+        c, _, _, h = self.route.frame(o["s"])
+        p = self.route.to_world(o["s"], o["d"])
+        a = float(h) + o["turn"]
+        t = np.array([np.cos(a), np.sin(a)]) * o["length"] / 2
+        n = np.array([-np.sin(a), np.cos(a)]) * o["width"] / 2
+        pts = [p - t - n, p + t - n, p + t + n, p - t + n]
+        mb.ground(
+            o["s"], pts, "asphalt", z=0.006, tint=(o["tint"],) * 3, grime=0.4, uv_scale=(5.3, 5.3)
+        )
+
+    def _mesh_furniture(self, mb, o, later):
+        c, t, n, h = self.route.frame(o["s"])
+        p = c + o["d"] * n
+        length, width, height = FURNITURE_SIZE_M[o["item"]]
+        if o["item"] != "signpost":
+            mb.box(
+                o["s"],
+                p,
+                float(h),
+                length,
+                width,
+                0.12,
+                0.12 + height,
+                "paint",
+                tint=o["tint"],
+                grime=0.6,
+                u_off=o["u"],
+            )
+            return
+        mb.box(o["s"], p, float(h), 0.08, 0.08, 0.12, 2.7, "paint", tint=(0.5, 0.5, 0.5))
+        side = 1 if o["d"] > 0 else -1
+        if o["facing_road"]:  # the board's face towards the road
+            a, b = p - side * 0.35 * t, p + side * 0.35 * t
+            a, b = a - side * 0.06 * n, b - side * 0.06 * n
+        else:  # facing the oncoming (ego) traffic
+            a, b = p + 0.35 * n, p - 0.35 * n
+            a, b = a - 0.06 * t, b - 0.06 * t
+        mb.wall(o["s"], a, b, 1.9, 2.65, "sign", u_off=o["u"], tint=o["tint"])
+        mb.wall(o["s"], b, a, 1.9, 2.65, "paint", tint=(0.5, 0.5, 0.5))
+
+    def _mesh_billboard(self, mb, o, later):
+        c, t, n, _ = self.route.frame(o["s"])
+        side = 1 if o["d"] > 0 else -1
+        p = c + o["d"] * n
+        # the board's normal: towards the road, turned by ``turn`` towards the ego traffic
+        nrm = -side * n * (1 - o["turn"]) - t * o["turn"]
+        nrm = nrm / np.linalg.norm(nrm)
+        r = np.array([-nrm[1], nrm[0]])  # along the board, a on the viewer's left
+        a, b = p - 4.5 * r, p + 4.5 * r
+        for q in (p - 3.0 * r, p + 3.0 * r):
+            mb.box(o["s"], q, 0.0, 0.3, 0.3, 0.0, 3.2, "paint", tint=(0.4, 0.4, 0.42))
+        mb.wall(o["s"], a, b, 3.0, 6.0, "billboard", u_off=o["u"], grime=0.2)
+        mb.wall(o["s"], b, a, 3.0, 6.0, "paint", tint=(0.45, 0.45, 0.45))
+
+    def _mesh_overpass(self, mb, o, later):
+        c, t, n, h = self.route.frame(o["s"])
+        # the deck: a concrete box across the road, 12 m wide along the route
+        mb.box(
+            o["s"],
+            c,
+            float(h) + np.pi / 2,
+            2 * o["half"],
+            12.0,
+            5.8,
+            7.4,
+            "concrete",
+            grime=0.9,
+            u_off=o["u"],
+        )
+        w = c + 6.0 * t
+        e = c - 6.0 * t
+        q = [w - o["half"] * n, w + o["half"] * n, e + o["half"] * n, e - o["half"] * n]
+        mb.quad(  # the underside, seen when driving below
+            o["s"],
+            [[*p, 5.8] for p in q],
+            [[0, 0], [0, 2 * o["half"] / 16], [0.75, 2 * o["half"] / 16], [0.75, 0]],
+            "concrete",
+            grime=0.9,
+            normal=-UP,
+        )
+        for d in o["piers"]:
+            mb.box(
+                o["s"],
+                c + d * n,
+                float(h),
+                8.0,
+                1.2,
+                0.0,
+                5.8,
+                "concrete",
+                grime=0.9,
+                u_off=o["u"] + d / 16.0,
+            )
+        if o["sign"]:  # a guide sign hung on the deck's face, seen from the ego lanes
+            p = c - 6.05 * t - 0.5 * o["piers"][1] * n
+            mb.wall(o["s"], p + 3.0 * n, p - 3.0 * n, 5.0, 7.3, "sign", u_off=o["u"])
 
     def _mesh_distant(self, mb, o, later):
         c, _, n, h = self.route.frame(o["s"])

@@ -47,6 +47,9 @@ LAYERS: dict[str, tuple[float, float]] = {
     "paving": (4.0, 4.0),
     "campus": (36.0, 18.0),
     "noise": (1.0, 1.0),  # grey stains, sampled in world coordinates by the shader
+    "hangar_front": (40.0, 6.0),
+    "billboard": (36.0, 3.0),  # four 9 m boards side by side
+    "sound_wall": (24.0, 6.0),
 }
 LAYER_INDEX = {name: i for i, name in enumerate(LAYERS)}
 FACADE_LAYERS = ["facade_a", "facade_b", "facade_c", "facade_d"]
@@ -80,6 +83,22 @@ _WORDS = [
     "DELI",
     "SALON",
     "PAWN",
+]
+_AIRPORT_WORDS = [
+    "CARGO",
+    "GATE",
+    "HANGAR",
+    "FREIGHT",
+    "CATERING",
+    "FUEL",
+    "RENTAL",
+    "SECURITY",
+    "CUSTOMS",
+    "AVIATION",
+    "LOGISTICS",
+    "MAINT",
+    "STAFF",
+    "DELIVERIES",
 ]
 _SIGN_WORDS = [
     "EXIT",
@@ -316,6 +335,99 @@ def _roof(rng, n):
     return _to_rgba(_rgb((80, 70, 68), -rows + 0.1 * _noise(rng, n, (32, 256), (1, 1))))
 
 
+def _hangar_front(rng, n):
+    """40 m x 6 m of a shed's front: office windows, roll-up doors with numbers, company signs."""
+    h = n // 6
+    strip = Image.new("RGB", (n, h), (150, 156, 160))
+    d = ImageDraw.Draw(strip)
+    px = n / 40.0
+    x = int(rng.uniform(0, 2) * px)
+    while x < n:
+        w = int(rng.uniform(5, 11) * px)
+        kind = rng.random()
+        if kind < 0.45:  # roll-up door with a bay number
+            d.rectangle(
+                [x, int(0.25 * h), x + w, h], fill=tuple(int(v) for v in rng.integers(60, 200, 3))
+            )
+            for yy in range(int(0.25 * h), h, 4):
+                d.line([x, yy, x + w, yy], fill=(40, 40, 40))
+            d.text(
+                (x + 4, int(0.05 * h)),
+                str(int(rng.integers(1, 99))),
+                fill=(20, 20, 20),
+                font=_font(max(int(0.16 * h), 8)),
+            )
+        else:  # office: a sign band and windows
+            sc = tuple(int(v) for v in rng.integers(0, 255, 3))
+            d.rectangle([x, int(0.04 * h), x + w, int(0.22 * h)], fill=sc)
+            tc = (255, 255, 255) if sum(sc) < 380 else (10, 10, 10)
+            word = _AIRPORT_WORDS[int(rng.integers(len(_AIRPORT_WORDS)))]
+            d.text((x + 4, int(0.06 * h)), word, fill=tc, font=_font(max(int(0.14 * h), 8)))
+            for wx in range(x + 4, x + w - 10, int(2.2 * px)):
+                d.rectangle(
+                    [wx, int(0.35 * h), wx + int(1.4 * px), int(0.62 * h)],
+                    fill=tuple(int(v) for v in rng.integers(40, 110, 3)),
+                )
+            d.rectangle(
+                [x + w - int(1.8 * px), int(0.5 * h), x + w - int(0.6 * px), h], fill=(50, 45, 40)
+            )
+        x += w + int(rng.uniform(0.5, 3) * px)
+    return _to_rgba(np.asarray(strip.resize((n, n), Image.BILINEAR), np.float32))
+
+
+def _sound_wall(rng, n):
+    """24 m x 6 m of highway sound wall: 4 m precast panels with a cast stone (ashlar)
+    pattern between steel posts, a plain cap band; lighter and darker stones."""
+    h = n // 4
+    img = Image.new("RGB", (n, h), (168, 162, 150))
+    d = ImageDraw.Draw(img)
+    px = n / 24.0  # pixels per metre along the wall (and h / 6 up it)
+    py = h / 6.0
+    y = int(0.4 * py)
+    while y < h:
+        sh = int(rng.uniform(0.25, 0.6) * py)
+        x = -int(rng.uniform(0, 0.8) * px)
+        while x < n:
+            sw = int(rng.uniform(0.4, 1.3) * px)
+            g = int(rng.integers(120, 200))
+            d.rectangle([x + 1, y + 1, x + sw - 1, y + sh - 1], fill=(g, g - 4, g - 14))
+            x += sw
+        y += sh
+    d.rectangle([0, 0, n, int(0.35 * py)], fill=(180, 178, 172))  # cap
+    for k in range(6):  # steel H posts every 4 m
+        x = int(k * 4 * px)
+        d.rectangle([x, 0, x + max(2, int(0.25 * px)), h], fill=(70, 72, 78))
+    return _to_rgba(np.asarray(img.resize((n, n), Image.BILINEAR), np.float32))
+
+
+def _billboard(rng, n):
+    """Four advertising boards (9 m x 3 m each): colour fields, a product shape, big words."""
+    h = n // 12
+    strip = Image.new("RGB", (n, h), (240, 240, 235))
+    d = ImageDraw.Draw(strip)
+    bw = n // 4
+    for k in range(4):
+        x = k * bw
+        bg = tuple(int(v) for v in rng.integers(0, 255, 3))
+        d.rectangle([x, 0, x + bw, h], fill=bg)
+        for _ in range(3):  # shapes: a product, a face, a logo
+            cx, cy = x + int(rng.uniform(0.55, 0.9) * bw), int(rng.uniform(0.2, 0.8) * h)
+            r = int(rng.uniform(0.12, 0.35) * h)
+            col = tuple(int(v) for v in rng.integers(0, 255, 3))
+            if rng.random() < 0.5:
+                d.ellipse([cx - r, cy - r, cx + r, cy + r], fill=col)
+            else:
+                d.rectangle([cx - r, cy - r // 2, cx + r, cy + r], fill=col)
+        tc = (255, 255, 255) if sum(bg) < 380 else (10, 10, 10)
+        for j in range(2):
+            word = (_WORDS + _AIRPORT_WORDS)[int(rng.integers(len(_WORDS) + len(_AIRPORT_WORDS)))]
+            d.text(
+                (x + 6, int((0.1 + 0.42 * j) * h)), word, fill=tc, font=_font(max(int(0.3 * h), 8))
+            )
+        d.rectangle([x, 0, x + bw - 1, h - 1], outline=(250, 250, 250), width=3)
+    return _to_rgba(np.asarray(strip.resize((n, n), Image.BILINEAR), np.float32))
+
+
 def _corrugated(rng, n):
     x = np.arange(n)[None, :]
     ridges = 0.12 * np.sin(x / n * 2 * np.pi * 160)
@@ -449,6 +561,9 @@ _MAKERS = {
             (127.5 + 110 * _noise(r, n, (16, 64, 256, 1024), (1, 0.8, 0.6, 0.5)))[..., None], 3, 2
         )
     ),
+    "hangar_front": _hangar_front,
+    "billboard": _billboard,
+    "sound_wall": _sound_wall,
 }
 
 

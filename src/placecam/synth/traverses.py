@@ -6,7 +6,9 @@ same whatever else is generated. Magnitudes (documented in docs/synth.md):
 * frame spacing 1 m along the route, +/-5 % trigger jitter; speed per environment with
   +/-15 % slow variation (sets timestamps and motion blur);
 * lane: each traverse picks its lane per log (multi-lane roads) plus a per-traverse offset
-  of +/-0.8 m and a 0.25 m slow lateral wander; lane changes take ~40 m;
+  of +/-0.8 m and a 0.25 m slow lateral wander; lane changes take ~40 m; a later traverse
+  keeps within ``MAX_LATERAL_OFFSET_M`` (3 m) of the mapping drive, so a lane change between
+  traverses shifts the car by 1-3 m, as on the paper's routes;
 * body motion: yaw 0.3 deg, pitch 0.3 deg, roll 0.3 deg, height 2 cm (slow AR(1));
 * mapping poses written with lidar-SLAM-like error: 3 cm per horizontal axis, 2 cm vertical,
   0.1 deg yaw, 0.05 deg pitch/roll, correlated over ~30 m; training/query poses are exact;
@@ -38,6 +40,7 @@ VEHICLE_SIZES_M = {
 SLAM_POS_SIGMA_M = (0.03, 0.03, 0.02)
 SLAM_ROT_SIGMA_DEG = (0.05, 0.05, 0.1)  # roll, pitch, yaw
 TRAVERSE_INDEX = {"mapping": 0, "training": 1, "query": 2, "query_timegap": 3}
+MAX_LATERAL_OFFSET_M = 3.0  # of a later traverse from the mapping drive at the same s
 
 
 @dataclass
@@ -88,8 +91,15 @@ def _smooth_steps(s, s_change, values, ramp=40.0):
 
 
 def plan_traverse(
-    world: World, name: str, seed: int, s_range: tuple[float, float], gnss_sigma_m: float = 2.0
+    world: World,
+    name: str,
+    seed: int,
+    s_range: tuple[float, float],
+    gnss_sigma_m: float = 2.0,
+    reference: TraversePlan | None = None,
 ) -> TraversePlan:
+    """The drive ``name`` over ``s_range``; ``reference`` (the mapping drive) bounds its
+    lateral offset to :data:`MAX_LATERAL_OFFSET_M`."""
     rng = np.random.default_rng([seed, 10, TRAVERSE_INDEX.get(name, 9)])
     s0, s1 = s_range
     start = s0 + rng.uniform(0, 1.0)
@@ -114,8 +124,11 @@ def plan_traverse(
     bias = rng.uniform(-0.8, 0.8)
     wander = _ar1(rng, n, 0.25, 0.97)
     d = d_lane + bias + wander
+    if reference is not None:
+        d_ref = np.interp(s, reference.s, reference.d)
+        d = np.clip(d, d_ref - MAX_LATERAL_OFFSET_M, d_ref + MAX_LATERAL_OFFSET_M)
     # keep inside the carriageway
-    half = np.array([e.median / 2 + e.lanes * e.lane_w for e in envs])
+    half = np.array([e.half_lanes for e in envs])
     med = np.array([e.median / 2 for e in envs])
     d = np.clip(d, -(half - 1.0), -(med + 0.9))
     # speed and timestamps
@@ -287,7 +300,7 @@ def _parked_cars(rng, world: World, plan: TraversePlan) -> list[dict]:
                 {
                     "kind": kind,
                     "direction": "parked",
-                    "d_m": round(float(side * (env.median / 2 + env.lanes * env.lane_w + 1.2)), 3),
+                    "d_m": round(float(side * (env.half_lanes + 1.2)), 3),
                     "s_m": round(s, 2),
                     "length_m": length,
                     "width_m": width,

@@ -58,8 +58,11 @@ MAPPING_MARGIN_M = 20.0  # the mapping drive starts and ends this far beyond the
 EPOCH = {"mapping": "2017", "training": "2017", "query": "2017", "query_timegap": "2022"}
 FORMAT_VERSION = 1
 # Bumped whenever the same arguments would render different images (a folder made by another
-# version is not resumed into): 2 = wind in the foliage, parked cars, two-scale stains.
-WORLD_VERSION = 2
+# version is not resumed into): 2 = wind in the foliage, parked cars, two-scale stains;
+# 3 = later drives within 3 m of the mapping drive, airport car parks, hangar fronts, highway
+# billboards, overpasses, cast-stone sound walls and stained median barriers, kerbside
+# furniture, asphalt patches, haze at realistic visibility.
+WORLD_VERSION = 3
 
 
 def build(
@@ -85,7 +88,9 @@ def build(
             rng_s = sc.timegap_range
         else:
             rng_s = (0.0, L)
-        plans[name] = plan_traverse(world, name, seed, rng_s, gnss_sigma_m)
+        # later drives keep near the mapping drive, which ALL_TRAVERSES lists first
+        ref = None if name == "mapping" else plans["mapping"]
+        plans[name] = plan_traverse(world, name, seed, rng_s, gnss_sigma_m, reference=ref)
     return sc, world, plans
 
 
@@ -98,12 +103,16 @@ def generate(
     traverses: list[str] | tuple[str, ...] | None = None,
     progress: bool = True,
     gnss_sigma_m: float = 2.0,
+    frames: dict[str, list[int]] | None = None,
 ) -> dict[str, Path]:
     """Generate the synthetic dataset; returns traverse name -> kapture folder.
 
     ``size`` defaults to the scenario's; ``traverses`` to the scenario's list. The same
     arguments give the same bytes. A folder generated with other arguments (or by another
     version of the world, :data:`WORLD_VERSION`) is refused rather than mixed with.
+    ``frames``: render only these frame indices of the named traverses (a calibration run
+    on stretches of a long route); the kapture files list every frame, and a later call
+    without ``frames`` renders the rest.
     """
     out = Path(out_dir)
     sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
@@ -112,6 +121,8 @@ def generate(
     for n in names:
         if n not in ALL_TRAVERSES:
             raise InputError(f"unknown traverse {n!r}; known: {list(ALL_TRAVERSES)}")
+    if frames is not None:
+        frames = _check_frames(frames, names, plans)
     rig = make_rig(seed, width, height)
     out.mkdir(parents=True, exist_ok=True)
     desc = scene_description(sc, seed, world, rig, plans, names, (width, height), gnss_sigma_m)
@@ -136,6 +147,8 @@ def generate(
             plan = plans[name]
             path = out / name
             todo = _missing_images(path, plan)
+            if frames is not None and name in frames:
+                todo = sorted(set(todo) & set(frames[name]))
             if todo:
                 if renderer is None:
                     from .render import Renderer
@@ -153,6 +166,21 @@ def generate(
         if renderer is not None:
             renderer.release()
     return result
+
+
+def _check_frames(frames: dict, names: list[str], plans: dict) -> dict[str, list[int]]:
+    """``frames`` of ``generate`` as int lists, or a clear error for a wrong name or index."""
+    out = {}
+    for name, idx in frames.items():
+        if name not in names:
+            raise InputError(f"frames: {name!r} is not a traverse being generated ({names})")
+        idx = [int(i) for i in idx]
+        n = len(plans[name].s)
+        bad = [i for i in idx if not 0 <= i < n]
+        if bad:
+            raise InputError(f"frames: {name} has {n} frames; no frame {bad[0]}")
+        out[name] = idx
+    return out
 
 
 _RESUME_KEYS = (
