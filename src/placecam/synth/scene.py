@@ -147,6 +147,19 @@ class World:
     def _add(self, **obj) -> None:
         self.objects.append(obj)
 
+    def _stations(self, rng, s, s_hi, every, jitter, skip=20.0):
+        """Route positions from ``s`` to ``s_hi`` spaced ``every(env)`` x U(``jitter``) apart,
+        with the environment there; where ``every(env)`` is 0 the walk skips ``skip`` metres.
+        The caller places its object at each (s, env) before the next step is drawn."""
+        while s < s_hi:
+            env = self.env_at(s)[0]
+            spacing = every(env)
+            if spacing <= 0:
+                s += skip
+                continue
+            yield s, env
+            s += spacing * rng.uniform(*jitter)
+
     def _fill(self, rng, env: Environment, kind: str, side: int, s0: float, s1: float):
         edge = env.half_road + env.sidewalk  # distance of the property line from the centre
         sd = "left" if side > 0 else "right"
@@ -374,41 +387,30 @@ class World:
             if env.name == "highway":
                 self._add(kind="post", s=s, d=side * (env.half_road + 0.6))
             s += 4.0
-        s = s_lo
-        while s < s_hi:
-            env = self.env_at(s)[0]
-            if env.poles_every_m <= 0:
-                s += 20
-                continue
+        for s, env in self._stations(rng, s_lo, s_hi, lambda e: e.poles_every_m, (0.9, 1.1)):
             self._add(
                 kind="pole",
                 side="left" if side > 0 else "right",
                 s=s,
                 d=side * (env.half_road + 0.4),
             )
-            s += env.poles_every_m * rng.uniform(0.9, 1.1)
 
         # kerbside furniture on sidewalks: persistent, low, textured clutter near the cameras
         # (its own generator, so that it leaves the rest of the layout as it was)
-        rng = np.random.default_rng([self.seed, 3, side + 1])
-        s = s_lo
-        while s < s_hi:
-            env = self.env_at(s)[0]
-            if env.furniture_every_m <= 0 or env.sidewalk <= 0:
-                s += 20
-                continue
-            item = FURNITURE[int(rng.integers(len(FURNITURE)))]
+        frng = np.random.default_rng([self.seed, 3, side + 1])
+        kerb = lambda e: e.furniture_every_m if e.sidewalk > 0 else 0.0  # noqa: E731
+        for s, env in self._stations(frng, s_lo, s_hi, kerb, (0.4, 1.6)):
+            item = FURNITURE[int(frng.integers(len(FURNITURE)))]
             self._add(
                 kind="furniture",
                 side="left" if side > 0 else "right",
                 item=item,
                 s=float(s),
-                d=side * (env.half_road + rng.uniform(0.5, 1.2)),
-                tint=tuple(rng.uniform(0.6, 1.0, 3) * FURNITURE_COLOUR[item]),
-                facing_road=bool(rng.random() < 0.5),
-                u=float(rng.uniform(0, 1)),
+                d=side * (env.half_road + frng.uniform(0.5, 1.2)),
+                tint=tuple(frng.uniform(0.6, 1.0, 3) * FURNITURE_COLOUR[item]),
+                facing_road=bool(frng.random() < 0.5),
+                u=float(frng.uniform(0, 1)),
             )
-            s += env.furniture_every_m * rng.uniform(0.4, 1.6)
 
     def _distant(self, rng, s_lo, s_hi):
         s = s_lo
@@ -429,12 +431,7 @@ class World:
 
     def _patches(self, rng, s_lo, s_hi):
         """Repaired patches in the asphalt: darker or lighter rectangles across the lanes."""
-        s = s_lo
-        while s < s_hi:
-            env = self.env_at(s)[0]
-            if env.patches_every_m <= 0:
-                s += 20.0
-                continue
+        for s, env in self._stations(rng, s_lo, s_hi, lambda e: e.patches_every_m, (0.3, 1.7)):
             half = env.half_lanes
             side = 1 if rng.random() < 0.5 else -1
             self._add(
@@ -446,15 +443,11 @@ class World:
                 turn=float(rng.normal(0, 0.15)),
                 tint=float(rng.choice([0.72, 0.8, 1.18])),
             )
-            s += env.patches_every_m * rng.uniform(0.3, 1.7)
 
     def _overpasses(self, rng, s_lo, s_hi):
-        s = s_lo + rng.uniform(0, 300)
-        while s < s_hi:
-            env = self.env_at(s)[0]
-            if env.overpass_every_m <= 0:
-                s += 50.0
-                continue
+        start = s_lo + rng.uniform(0, 300)
+        every = lambda e: e.overpass_every_m  # noqa: E731
+        for s, env in self._stations(rng, start, s_hi, every, (0.6, 1.4), skip=50.0):
             self._add(
                 kind="overpass",
                 s=float(s),
@@ -463,7 +456,6 @@ class World:
                 sign=bool(rng.random() < 0.6),
                 u=float(rng.uniform(0, 1)),
             )
-            s += env.overpass_every_m * rng.uniform(0.6, 1.4)
 
     def effects(self) -> dict:
         """Where each persistent effect is, for scene.json."""
