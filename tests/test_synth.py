@@ -127,7 +127,7 @@ def test_same_layout_for_every_traverse_and_timegap_changes_some_facades():
 
 def test_roadside_structure_per_environment_overpasses_billboards_car_parks_furniture():
     from placecam.synth.scenarios import SCENARIOS
-    from placecam.synth.scene import World
+    from placecam.synth.scene import FURNITURE_SIZE_M, World
 
     sc = SCENARIOS["paper"]
     world = World.generate(0, list(sc.logs), sc.layout)
@@ -159,9 +159,38 @@ def test_roadside_structure_per_environment_overpasses_billboards_car_parks_furn
             and g["s_start_m"] <= o["s"] <= g["s_end_m"]
         ]
         per = 5 if g["kind"] == "parking" else 12
-        assert len(cars) == int((g["s_end_m"] - g["s_start_m"]) / per), g
-    # kerbside furniture: ~9 m apart (x 0.4-1.6) on both urban sidewalks
-    assert 2 * 2000 / 9 * 0.8 < count("furniture", "urban") < 2 * 2000 / 9 * 1.2
+        expected = (g["s_end_m"] - g["s_start_m"]) / per
+        assert abs(len(cars) - expected) <= 3 * np.sqrt(expected) + 1, g
+        # in bays: nose-in across the route, rows 6 m apart, bays 2.6 m wide: no overlap
+        sd = np.array([[o["s"], abs(o["d"])] for o in cars]).reshape(-1, 2)
+        for i in range(len(sd)):
+            gap = np.abs(sd[i + 1 :] - sd[i])
+            assert not ((gap[:, 0] < 2.5) & (gap[:, 1] < 4.6)).any(), g
+    # kerbside furniture: ~9 m apart (x 0.4-1.6) on both urban sidewalks, less the stations
+    # next to a street light
+    assert 2 * 2000 / 9 * 0.7 < count("furniture", "urban") < 2 * 2000 / 9 * 1.2
+    poles = {
+        side: np.array([o["s"] for o in objs if o["kind"] == "pole" and o["side"] == side])
+        for side in ("left", "right")
+    }
+    for o in objs:
+        if o["kind"] != "furniture":
+            continue
+        env = world.env_at(o["s"])[0]
+        length, width, _ = FURNITURE_SIZE_M[o["item"]]
+        width = 0.75 if o["item"] == "signpost" else width
+        near, far = abs(o["d"]) - width / 2, abs(o["d"]) + width / 2
+        # wholly on the sidewalk, between the kerb and the property line
+        assert env.half_road + 0.29 <= near and far <= env.half_road + env.sidewalk - 0.29, o
+        assert np.min(np.abs(poles[o["side"]] - o["s"])) >= max(length, width) / 2 + 0.4, o
+    # nothing tall stands through an overpass deck (5.8 m up, 12 m long, ``half`` wide)
+    for ov in (o for o in objs if o["kind"] == "overpass"):
+        for o in objs:
+            if o["kind"] in ("pole", "tree", "billboard", "sign"):
+                assert not (abs(o["s"] - ov["s"]) < 6.5 and abs(o["d"]) < ov["half"]), o
+            if o["kind"] in ("building", "house"):
+                clear = o["s1"] < ov["s"] - 6 or o["s0"] > ov["s"] + 6 or o["dnear"] >= ov["half"]
+                assert clear, o
 
 
 def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():

@@ -150,7 +150,8 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path, echo: Callable[[
 
             generate(exp / "data", scenario=conf.data.scenario, seed=conf.data.seed,
                      length_m=conf.data.length_m, size=tuple(conf.data.size) if conf.data.size else None,
-                     traverses=list(dirs), gnss_sigma_m=conf.data.gnss_sigma_m)
+                     traverses=list(dirs), gnss_sigma_m=conf.data.gnss_sigma_m,
+                     workers=conf.workers)
 
     data_outputs = [p / "sensors" / "records_camera.txt" for p in dirs.values()]
     data_key = conf.data

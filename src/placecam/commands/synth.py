@@ -40,6 +40,9 @@ def register(app: typer.Typer) -> None:
         ),
         gnss_sigma_m: float = typer.Option(2.0, "--gnss-sigma-m", help="GNSS prior noise (m)."),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+        workers: int = typer.Option(
+            None, "--workers", help="Renderer processes (default: one per core, at most 8)."
+        ),
     ):
         """Render the synthetic route with the four-camera rig, one kapture dataset per traverse."""
         from ..synth import SCENARIOS, generate
@@ -56,6 +59,7 @@ def register(app: typer.Typer) -> None:
             traverses=names,
             progress=not no_progress,
             gnss_sigma_m=gnss_sigma_m,
+            workers=workers,
         )
         for name, p in paths.items():
             typer.echo(f"{name}: {p}")

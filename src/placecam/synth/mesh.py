@@ -101,6 +101,41 @@ class MeshBuilder:
             normal=np.array([n2[0], n2[1], 0.0]),
         )
 
+    def board(
+        self,
+        s,
+        a,
+        b,
+        z0,
+        z1,
+        layer,
+        thickness,
+        u_off=0.0,
+        tint=(1, 1, 1),
+        grime=0.0,
+        back_tint=(0.5, 0.5, 0.5),
+    ):
+        """A flat board (a sign, a billboard) from a to b (xy), ``thickness`` m deep: ``layer``
+        on the front, seen with a on the viewer's left; plain paint on the back and the four
+        edges, so no two faces share a plane."""
+        a = np.asarray(a, np.float64)
+        b = np.asarray(b, np.float64)
+        r = b - a
+        length = float(np.hypot(*r))
+        if length < 1e-6:
+            return
+        h = thickness / 2
+        n2 = np.array([r[1], -r[0]]) / length  # the front's outward normal
+        self.wall(s, a, b, z0, z1, layer, u_off=u_off, tint=tint, grime=grime, out=h)
+        self.wall(s, b, a, z0, z1, "paint", tint=back_tint, out=h)
+        fa, fb, ba, bb = a + h * n2, b + h * n2, a - h * n2, b - h * n2
+        self.wall(s, fb, bb, z0, z1, "paint", tint=back_tint)  # the end at b
+        self.wall(s, ba, fa, z0, z1, "paint", tint=back_tint)  # the end at a
+        rim = [fa, fb, bb, ba]
+        uv = [[0, 0], [1, 0], [1, 1], [0, 1]]
+        self.quad(s, [[*p, z1] for p in rim], uv, "paint", back_tint, normal=UP)
+        self.quad(s, [[*p, z0] for p in rim], uv, "paint", back_tint, normal=-UP)
+
     def ground(self, s, pts, layer, z=0.0, tint=(1, 1, 1), grime=0.0, uv_scale=None, mat=0.0):
         """Horizontal quad from 4 xy points (counter-clockwise from above), UV = world xy."""
         su, sv = uv_scale or LAYERS[layer]

@@ -119,7 +119,8 @@ void main() {
         vec2 b = project(p + 0.5 * blur);
         if (length(b - a) > 40.0) b = a + normalize(b - a) * 40.0;
         col = vec3(0.0);
-        int N = clamp(int(ceil(length(b - a))), 1, 7);  // one tap per pixel of blur
+        // one bilinear tap per 2 pixels of blur (each tap averages two pixels), at most 4
+        int N = clamp(int(ceil(0.5 * length(b - a))), 1, 4);
         for (int i = 0; i < N; i++) {
             vec2 q = mix(a, b, (float(i) + 0.5) / float(N));
             col += texture(color, to_tex(q)).rgb;
@@ -177,7 +178,9 @@ class Renderer:
         data = np.ascontiguousarray(textures[:, ::-1])  # GL's t = 0 is the bottom row
         self.tex = ctx.texture_array((S, S, L), 4, data.tobytes())
         self.tex.build_mipmaps()
-        self.tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        # bilinear within the nearest mip level: trilinear (LINEAR_MIPMAP_LINEAR) cost 12 % of
+        # the image time on llvmpipe, and its level blending is lost in sensor noise and blur
+        self.tex.filter = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
         self.tex.anisotropy = 1.0
         from .textures import LAYER_INDEX
 

@@ -142,6 +142,7 @@ class World:
             self._street_furniture(rng, side, s_lo, s_hi)
         self._distant(rng, s_lo, s_hi)
         self._overpasses(rng, s_lo, s_hi)
+        self._clear_under_decks()
         self._patches(np.random.default_rng([self.seed, 4]), s_lo, s_hi)
 
     def _add(self, **obj) -> None:
@@ -256,15 +257,21 @@ class World:
         elif kind in ("lot", "parking"):  # paved ground with persistent parked cars
             # a vacant lot (urban) has a few; an airport car park is fuller
             self._add(kind="lot", side=sd, s0=s0, s1=s1, d0=edge, d1=edge + 30)
-            for _ in range(int((s1 - s0) / (12 if kind == "lot" else 5))):
-                self._add(
-                    kind="car",
-                    side=sd,
-                    s=float(rng.uniform(s0 + 3, s1 - 3)),
-                    d=side * (edge + rng.uniform(4, 25)),
-                    heading=float(rng.choice([0, np.pi / 2])),
-                    tint=tuple(rng.uniform(0.2, 1.0, 3)),
-                )
+            # bays 2.6 m wide in four rows 6 m apart, each taken with probability ``fill``
+            # (a car per 12 m of lot, per 5 m of car park); cars stand nose-in, across the
+            # route, so no two overlap
+            fill = 0.054 if kind == "lot" else 0.13
+            for row in (5.0, 11.0, 17.0, 23.0):
+                for s in np.arange(s0 + 2.0, s1 - 2.0, 2.6):
+                    if rng.random() < fill:
+                        self._add(
+                            kind="car",
+                            side=sd,
+                            s=float(s),
+                            d=side * (edge + row),
+                            heading=float(np.pi / 2 + rng.normal(0, 0.04)),
+                            tint=tuple(rng.uniform(0.2, 1.0, 3)),
+                        )
         elif kind == "trees":
             if env.name == "highway":  # a belt of trees and bushes beyond the shoulder
                 trees(s0, s1, edge + 3, edge + 9, 6.0, rows=2)
@@ -387,7 +394,9 @@ class World:
             if env.name == "highway":
                 self._add(kind="post", s=s, d=side * (env.half_road + 0.6))
             s += 4.0
+        poles = []
         for s, env in self._stations(rng, s_lo, s_hi, lambda e: e.poles_every_m, (0.9, 1.1)):
+            poles.append(s)
             self._add(
                 kind="pole",
                 side="left" if side > 0 else "right",
@@ -399,18 +408,29 @@ class World:
         # (its own generator, so that it leaves the rest of the layout as it was)
         frng = np.random.default_rng([self.seed, 3, side + 1])
         kerb = lambda e: e.furniture_every_m if e.sidewalk > 0 else 0.0  # noqa: E731
+        poles_s = np.asarray(poles)
         for s, env in self._stations(frng, s_lo, s_hi, kerb, (0.4, 1.6)):
             item = FURNITURE[int(frng.integers(len(FURNITURE)))]
-            self._add(
+            length, width, _ = FURNITURE_SIZE_M[item]
+            if item == "signpost":  # its board, when it faces the traffic, spans 0.7 m
+                width = 0.75
+            # wholly on the sidewalk: 0.3 m back from the kerb, 0.3 m clear of the property line
+            room = max(0.0, env.sidewalk - width - 0.6)
+            d = env.half_road + 0.3 + width / 2 + frng.uniform(0, 1) * room
+            obj = dict(
                 kind="furniture",
                 side="left" if side > 0 else "right",
                 item=item,
                 s=float(s),
-                d=side * (env.half_road + frng.uniform(0.5, 1.2)),
+                d=side * d,
                 tint=tuple(frng.uniform(0.6, 1.0, 3) * FURNITURE_COLOUR[item]),
                 facing_road=bool(frng.random() < 0.5),
                 u=float(frng.uniform(0, 1)),
             )
+            # never inside a street-light pole (0.22 m, at half_road + 0.4)
+            if len(poles_s) and np.min(np.abs(poles_s - s)) < max(length, width) / 2 + 0.4:
+                continue
+            self._add(**obj)
 
     def _distant(self, rng, s_lo, s_hi):
         s = s_lo
@@ -456,6 +476,27 @@ class World:
                 sign=bool(rng.random() < 0.6),
                 u=float(rng.uniform(0, 1)),
             )
+
+    def _clear_under_decks(self) -> None:
+        """Remove what would stand through an overpass deck (5.8 m up, 12 m along the route,
+        ``half`` m either side): poles, trees, billboards, signs and buildings under it."""
+        decks = [(o["s"], o["half"]) for o in self.objects if o["kind"] == "overpass"]
+        if not decks:
+            return
+        reach = {"pole": 1.5, "tree": 4.0, "billboard": 5.0, "sign": 1.0}  # half size, m
+
+        def under(o) -> bool:
+            for s_o, half in decks:
+                if o["kind"] in reach:
+                    r = reach[o["kind"]]
+                    if abs(o["s"] - s_o) < 6.0 + r and abs(o["d"]) < half + r:
+                        return True
+                elif o["kind"] in ("building", "house"):
+                    if o["s0"] < s_o + 7.0 and o["s1"] > s_o - 7.0 and o["dnear"] < half:
+                        return True
+            return False
+
+        self.objects = [o for o in self.objects if not under(o)]
 
     def effects(self) -> dict:
         """Where each persistent effect is, for scene.json."""
@@ -568,7 +609,8 @@ class World:
             layer,
             tint=o["tint"],
             u_off=u,
-            v_off=o["v"],
+            # a sound wall's cap band (the top of its texture) along the top of the wall
+            v_off=1.0 - o["h"] / LAYERS[layer][1] if layer == "sound_wall" else o["v"],
             grime=grime,
             roof_layer="roof",
         )
@@ -699,6 +741,8 @@ class World:
         side = 1 if o["side"] == "left" else -1
         r = self.route
         s = o["s0"]
+        # 1 cm above the roadside ground it is laid on (see _road)
+        z = (0.02 if self.env_at(s)[0].sidewalk == 0 else 0.1) + 0.01
         while s < o["s1"] - 0.5:
             b = min(s + 5, o["s1"])
             pts = [
@@ -709,7 +753,7 @@ class World:
             ]
             if side < 0:
                 pts = pts[::-1]
-            mb.ground(s, pts, "asphalt", z=0.13, grime=0.5)
+            mb.ground(s, pts, "asphalt", z=z, grime=0.5)
             s = b
 
     def _mesh_pole(self, mb, o, later):
@@ -753,8 +797,7 @@ class World:
             mb.box(o["s"], q, float(h), 0.25, 0.25, 0.0, 5.5, "paint", tint=(0.5, 0.5, 0.5))
         # the board faces the oncoming (ego) traffic: its normal is -t
         a, b = p + 3.0 * n, p - 3.0 * n  # viewer (looking along +t) sees left = +n
-        mb.wall(o["s"], a, b, 3.0, 5.5, "sign", u_off=o["u"], out=0.2)
-        mb.wall(o["s"], b, a, 3.0, 5.5, "paint", out=0.2, tint=(0.5, 0.5, 0.5))
+        mb.board(o["s"], a, b, 3.0, 5.5, "sign", 0.4, u_off=o["u"])
 
     def _mesh_patch(self, mb, o, later):
         c, _, _, h = self.route.frame(o["s"])
@@ -794,8 +837,7 @@ class World:
         else:  # facing the oncoming (ego) traffic
             a, b = p + 0.35 * n, p - 0.35 * n
             a, b = a - 0.06 * t, b - 0.06 * t
-        mb.wall(o["s"], a, b, 1.9, 2.65, "sign", u_off=o["u"], tint=o["tint"])
-        mb.wall(o["s"], b, a, 1.9, 2.65, "paint", tint=(0.5, 0.5, 0.5))
+        mb.board(o["s"], a, b, 1.9, 2.65, "sign", 0.03, u_off=o["u"], tint=o["tint"])
 
     def _mesh_billboard(self, mb, o, later):
         c, t, n, _ = self.route.frame(o["s"])
@@ -808,8 +850,18 @@ class World:
         a, b = p - 4.5 * r, p + 4.5 * r
         for q in (p - 3.0 * r, p + 3.0 * r):
             mb.box(o["s"], q, 0.0, 0.3, 0.3, 0.0, 3.2, "paint", tint=(0.4, 0.4, 0.42))
-        mb.wall(o["s"], a, b, 3.0, 6.0, "billboard", u_off=o["u"], grime=0.2)
-        mb.wall(o["s"], b, a, 3.0, 6.0, "paint", tint=(0.45, 0.45, 0.45))
+        mb.board(
+            o["s"],
+            a,
+            b,
+            3.0,
+            6.0,
+            "billboard",
+            0.2,
+            u_off=o["u"],
+            grime=0.2,
+            back_tint=(0.45, 0.45, 0.45),
+        )
 
     def _mesh_overpass(self, mb, o, later):
         c, t, n, h = self.route.frame(o["s"])
@@ -845,7 +897,7 @@ class World:
                 8.0,
                 1.2,
                 0.0,
-                5.8,
+                6.2,  # up into the deck (5.8-7.4 m): no face in the underside's plane
                 "concrete",
                 grime=0.9,
                 u_off=o["u"] + d / 16.0,

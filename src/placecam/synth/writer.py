@@ -12,11 +12,8 @@ Images are written atomically and skipped when already there, so a killed run re
 
 from __future__ import annotations
 
-import io
 import logging
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -26,14 +23,8 @@ from ..dataset import Frame, Traverse
 from ..errors import InputError
 from ..fileio import read_json, write_json, write_table
 from ..kapture_io import write_trajectories, write_traverse
-from .conditions import (
-    CAMERA_GAIN_SIGMA,
-    CONDITIONS,
-    JPEG_QUALITY,
-    SWAY_PHASE_PER_FRAME,
-    exposure_series,
-)
-from .mesh import MeshBuilder
+from .conditions import CONDITIONS, JPEG_QUALITY
+from .render_frames import FramePool, RenderSetup, default_workers, image_name
 from .rig import (
     CALIB_POS_SIGMA_M,
     CALIB_ROT_SIGMA_DEG,
@@ -42,15 +33,8 @@ from .rig import (
     make_rig,
 )
 from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario
-from .scene import CHUNK_M, MARGIN_BEFORE, World, vehicle
-from .traverses import (
-    SLAM_POS_SIGMA_M,
-    SLAM_ROT_SIGMA_DEG,
-    TRAVERSE_INDEX,
-    TraversePlan,
-    plan_traverse,
-    vehicles_at,
-)
+from .scene import World
+from .traverses import SLAM_POS_SIGMA_M, SLAM_ROT_SIGMA_DEG, TraversePlan, plan_traverse
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +45,12 @@ FORMAT_VERSION = 1
 # version is not resumed into): 2 = wind in the foliage, parked cars, two-scale stains;
 # 3 = later drives within 3 m of the mapping drive, airport car parks, hangar fronts, highway
 # billboards, overpasses, cast-stone sound walls and stained median barriers, kerbside
-# furniture, asphalt patches, haze at realistic visibility.
-WORLD_VERSION = 3
+# furniture, asphalt patches, haze at realistic visibility; 4 = boards (billboards, signs)
+# with a back and edges of their own, nothing standing through an overpass deck, piers up into
+# the deck, car parks laid on the ground with cars in bays, kerbside furniture wholly on the
+# sidewalk and clear of the street lights, sound-wall cap bands at the top, bilinear
+# mip-nearest texture filtering and a motion-blur tap per 2 pixels.
+WORLD_VERSION = 4
 
 
 def build(
@@ -104,6 +92,7 @@ def generate(
     progress: bool = True,
     gnss_sigma_m: float = 2.0,
     frames: dict[str, list[int]] | None = None,
+    workers: int | None = None,
 ) -> dict[str, Path]:
     """Generate the synthetic dataset; returns traverse name -> kapture folder.
 
@@ -112,7 +101,8 @@ def generate(
     version of the world, :data:`WORLD_VERSION`) is refused rather than mixed with.
     ``frames``: render only these frame indices of the named traverses (a calibration run
     on stretches of a long route); the kapture files list every frame, and a later call
-    without ``frames`` renders the rest.
+    without ``frames`` renders the rest. ``workers``: renderer processes (default one per
+    core, at most 8); the images are the same bytes for any number.
     """
     out = Path(out_dir)
     sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
@@ -140,8 +130,7 @@ def generate(
         out / "truth" / "mapping_trajectories.txt",
     )
     result: dict[str, Path] = {}
-    renderer = None
-    current_epoch = None
+    pool = None
     try:
         for name in names:
             plan = plans[name]
@@ -150,21 +139,15 @@ def generate(
             if frames is not None and name in frames:
                 todo = sorted(set(todo) & set(frames[name]))
             if todo:
-                if renderer is None:
-                    from .render import Renderer
-                    from .textures import make_textures
-
-                    renderer = Renderer(width, height, make_textures(seed))
-                if current_epoch != EPOCH[name]:
-                    opaque, alpha = world.mesh(EPOCH[name])
-                    renderer.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
-                    current_epoch = EPOCH[name]
-                _render_traverse(renderer, world, rig, plan, name, path, todo, seed, progress)
+                if pool is None:
+                    setup = RenderSetup(world, rig, plans, EPOCH, seed, width, height)
+                    pool = FramePool(setup, default_workers() if workers is None else workers)
+                _render_traverse(pool, name, path, todo, progress)
             _write_kapture(path, rig, plan, name)
             result[name] = path
     finally:
-        if renderer is not None:
-            renderer.release()
+        if pool is not None:
+            pool.close()
     return result
 
 
@@ -208,10 +191,6 @@ def _check_resumable(scene_json: Path, desc: dict) -> None:
         )
 
 
-def image_name(camera: str, i: int) -> str:
-    return f"{camera}/{i:06d}.jpg"
-
-
 def _missing_images(path: Path, plan: TraversePlan) -> list[int]:
     root = path / "sensors" / "records_data"
     return [
@@ -221,102 +200,23 @@ def _missing_images(path: Path, plan: TraversePlan) -> list[int]:
     ]
 
 
-def _render_traverse(renderer, world, rig, plan, name, path, todo, seed, progress):
+def _render_traverse(pool: FramePool, name: str, path: Path, todo: list[int], progress: bool):
     from tqdm import tqdm
 
-    cond = CONDITIONS[name]
-    root = path / "sensors" / "records_data"
-    for c in CAMERA_NAMES:
-        (root / c).mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng([seed, 20, TRAVERSE_INDEX[name]])
-    gain = exposure_series(rng, len(plan.s))
-    cam_gain = {c: float(np.exp(rng.normal(0, CAMERA_GAIN_SIGMA))) for c in CAMERA_NAMES}
     t_start = time.perf_counter()
-    parked_cache: dict = {}
-    pool = ThreadPoolExecutor(max_workers=2)
-    pending = []
-    bar = tqdm(todo, desc=f"render {name}", unit="frame", disable=not progress, leave=False)
-    try:
-        for i in bar:
-            renderer.set_dynamic(_traffic_vertices(world, plan, i, parked_cache))
-            rig_from_world = plan.rig_from_world[i]
-            for c in CAMERA_NAMES:
-                P = rig.true_cam_from_rig[c] * rig_from_world
-                K = rig.cameras[c].params
-                blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
-                cc = dict(
-                    cond,
-                    exposure=cond["exposure"] * gain[i] * cam_gain[c],
-                    sway_phase=cond.get("sway_phase", 0.0) + SWAY_PHASE_PER_FRAME * i,
-                )
-                img_seed = (
-                    seed * 1_000_003
-                    + TRAVERSE_INDEX[name] * 100_019
-                    + i * 7
-                    + CAMERA_NAMES.index(c)
-                ) & 0xFFFFFFFF
-                img = renderer.render(P.R, P.tvec, K, float(plan.s[i]), cc, blur, img_seed)
-                pending.append(pool.submit(_save_jpeg, img, root / image_name(c, i)))
-            if len(pending) > 64:
-                for f in pending[:32]:
-                    f.result()
-                pending = pending[32:]
-        for f in pending:
-            f.result()
-    finally:
-        pool.shutdown(wait=True)
-        bar.close()
+    with tqdm(
+        total=len(todo), desc=f"render {name}", unit="frame", disable=not progress, leave=False
+    ) as bar:
+        pool.render(name, todo, path / "sensors" / "records_data", on_done=bar.update)
     dt = time.perf_counter() - t_start
     log.info(
-        "%s: rendered %d images in %.1f s (%.1f images/s)",
+        "%s: rendered %d images in %.1f s (%.1f images/s, %d renderer(s))",
         name,
         4 * len(todo),
         dt,
         4 * len(todo) / max(dt, 1e-9),
+        pool.workers,
     )
-
-
-def _save_jpeg(img: np.ndarray, path: Path) -> None:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(img).save(
-        buf, format="JPEG", quality=JPEG_QUALITY, subsampling=0, optimize=False
-    )
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
-
-
-def _traffic_vertices(world: World, plan: TraversePlan, i: int, cache: dict | None = None):
-    """Vertices of the vehicles around frame ``i``; a parked car's are built once (``cache``)."""
-    items = vehicles_at(plan, i, world)
-    if not items:
-        return None
-    parts = []
-    for s, d, dh, v in items:
-        key = id(v)
-        if cache is not None and key in cache:
-            parts.append(cache[key])
-            continue
-        mb = MeshBuilder(1e9, -1e9)
-        c, _, n, h = world.route.frame(s)
-        vehicle(
-            mb,
-            0.0,
-            c + d * n,
-            float(h) + dh,
-            v["length_m"],
-            v["width_m"],
-            v["height_m"],
-            "paint",
-            tuple(v["tint"]),
-        )
-        verts = mb.build()[0]
-        if cache is not None and v["direction"] == "parked":
-            cache[key] = verts
-        parts.append(verts)
-    return np.concatenate(parts)
 
 
 def _write_kapture(path: Path, rig, plan: TraversePlan, name: str) -> None:

@@ -1,0 +1,234 @@
+"""Render frames of a traverse to JPEG files, in this process or in worker processes.
+
+Every image depends only on the world, the traverse, the frame index and the camera, never on
+what was rendered before it or on which process rendered it, so the frames of a traverse can
+be shared out: ``workers`` processes each hold one renderer (one OpenGL context) and render
+blocks of consecutive frames. On Mesa's llvmpipe one single-threaded renderer per core beats
+one renderer with a thread per core (the vertex stage, Python and the JPEG encoder run on one
+thread; with a process per core they overlap the other process's rasterization), and the
+bytes are the same either way. Workers are spawned, not forked, so a parent that holds an
+OpenGL context of its own (a notebook, a test) is never copied into them.
+"""
+
+from __future__ import annotations
+
+import io
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .conditions import (
+    CAMERA_GAIN_SIGMA,
+    CONDITIONS,
+    JPEG_QUALITY,
+    SWAY_PHASE_PER_FRAME,
+    exposure_series,
+)
+from .mesh import MeshBuilder
+from .rig import CAMERA_NAMES, Rig
+from .scene import CHUNK_M, MARGIN_BEFORE, World, vehicle
+from .traverses import TRAVERSE_INDEX, TraversePlan, vehicles_at
+
+FRAMES_PER_TASK = 8  # consecutive frames per task: a worker's parked-car cache stays warm
+
+
+def image_name(camera: str, i: int) -> str:
+    """The image file of camera ``camera`` at frame ``i``, relative to records_data."""
+    return f"{camera}/{i:06d}.jpg"
+
+
+@dataclass
+class RenderSetup:
+    """What every renderer needs, sent once to each worker."""
+
+    world: World
+    rig: Rig
+    plans: dict[str, TraversePlan]
+    epochs: dict[str, str]  # traverse -> which version of the world it sees
+    seed: int
+    width: int
+    height: int
+
+
+class FrameRenderer:
+    """One renderer (one OpenGL context) and the world version it has loaded."""
+
+    def __init__(self, setup: RenderSetup):
+        from .render import Renderer
+        from .textures import make_textures
+
+        self.setup = setup
+        self.renderer = Renderer(setup.width, setup.height, make_textures(setup.seed))
+        self.epoch: str | None = None
+        self.parked: dict = {}
+        self.sensor: dict[str, tuple[np.ndarray, dict[str, float]]] = {}
+
+    def _use_epoch(self, epoch: str) -> None:
+        if epoch != self.epoch:
+            opaque, alpha = self.setup.world.mesh(epoch)
+            self.renderer.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
+            self.epoch = epoch
+
+    def _sensor(self, name: str) -> tuple[np.ndarray, dict[str, float]]:
+        """Per-frame exposure gain and per-camera gain of traverse ``name`` (seeded)."""
+        if name not in self.sensor:
+            rng = np.random.default_rng([self.setup.seed, 20, TRAVERSE_INDEX[name]])
+            gain = exposure_series(rng, len(self.setup.plans[name].s))
+            cam = {c: float(np.exp(rng.normal(0, CAMERA_GAIN_SIGMA))) for c in CAMERA_NAMES}
+            self.sensor[name] = (gain, cam)
+        return self.sensor[name]
+
+    def render_frames(self, name: str, frames: list[int], root: Path) -> int:
+        """Render and write the four images of each frame in ``frames``; returns the count."""
+        st = self.setup
+        plan, cond = st.plans[name], CONDITIONS[name]
+        self._use_epoch(st.epochs[name])
+        gain, cam_gain = self._sensor(name)
+        for i in frames:
+            self.renderer.set_dynamic(_traffic_vertices(st.world, plan, i, self.parked))
+            for k, c in enumerate(CAMERA_NAMES):
+                P = st.rig.true_cam_from_rig[c] * plan.rig_from_world[i]
+                cc = dict(
+                    cond,
+                    exposure=cond["exposure"] * gain[i] * cam_gain[c],
+                    sway_phase=cond.get("sway_phase", 0.0) + SWAY_PHASE_PER_FRAME * i,
+                )
+                img_seed = (
+                    st.seed * 1_000_003 + TRAVERSE_INDEX[name] * 100_019 + i * 7 + k
+                ) & 0xFFFFFFFF
+                blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
+                img = self.renderer.render(
+                    P.R, P.tvec, st.rig.cameras[c].params, float(plan.s[i]), cc, blur, img_seed
+                )
+                save_jpeg(img, root / image_name(c, i))
+        return len(frames)
+
+    def release(self) -> None:
+        self.renderer.release()
+
+
+def default_workers() -> int:
+    """One renderer per core, at most 8 (each holds ~0.5 GB of textures and mesh)."""
+    return max(1, min(8, os.cpu_count() or 1))
+
+
+class FramePool:
+    """Renders blocks of frames with ``workers`` renderers; ``workers`` = 1 stays in-process."""
+
+    def __init__(self, setup: RenderSetup, workers: int):
+        self.workers = max(1, int(workers))
+        self.local: FrameRenderer | None = None
+        self.pool: ProcessPoolExecutor | None = None
+        if self.workers == 1:
+            self.local = FrameRenderer(setup)
+        else:
+            self.pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(setup,),
+            )
+
+    def render(self, name: str, todo: list[int], root: Path, on_done=None) -> None:
+        """Render frames ``todo`` of traverse ``name`` into ``root``; ``on_done(n)`` per block."""
+        for c in CAMERA_NAMES:
+            (root / c).mkdir(parents=True, exist_ok=True)
+        blocks = [todo[k : k + FRAMES_PER_TASK] for k in range(0, len(todo), FRAMES_PER_TASK)]
+        if self.local is not None:
+            for b in blocks:
+                n = self.local.render_frames(name, b, root)
+                if on_done is not None:
+                    on_done(n)
+            return
+        assert self.pool is not None
+        # keep a few blocks queued per worker: enough to keep them busy, few enough that an
+        # error (or Ctrl-C) stops the run soon
+        queue = iter(blocks)
+        running = set()
+        for b in queue:
+            running.add(self.pool.submit(_render_in_worker, name, b, root))
+            if len(running) >= 3 * self.workers:
+                break
+        while running:
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            for f in done:
+                n = f.result()  # re-raises a worker's error here
+                if on_done is not None:
+                    on_done(n)
+                nxt = next(queue, None)
+                if nxt is not None:
+                    running.add(self.pool.submit(_render_in_worker, name, nxt, root))
+
+    def close(self) -> None:
+        if self.local is not None:
+            self.local.release()
+            self.local = None
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+
+_WORKER: FrameRenderer | None = None  # the worker process's renderer (one per process)
+
+
+def _init_worker(setup: RenderSetup) -> None:
+    global _WORKER
+    # one rasterizer thread per process: the processes themselves fill the cores
+    os.environ["LP_NUM_THREADS"] = "1"
+    from ..parallel import limit_blas_threads
+
+    limit_blas_threads(1)
+    _WORKER = FrameRenderer(setup)
+
+
+def _render_in_worker(name: str, frames: list[int], root: Path) -> int:
+    assert _WORKER is not None, "render worker was not initialised"
+    return _WORKER.render_frames(name, frames, root)
+
+
+def save_jpeg(img: np.ndarray, path: Path) -> None:
+    """Write ``img`` as JPEG atomically (a temporary file, then a rename)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(img).save(
+        buf, format="JPEG", quality=JPEG_QUALITY, subsampling=0, optimize=False
+    )
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def _traffic_vertices(world: World, plan: TraversePlan, i: int, cache: dict | None = None):
+    """Vertices of the vehicles around frame ``i``; a parked car's are built once (``cache``)."""
+    items = vehicles_at(plan, i, world)
+    if not items:
+        return None
+    parts = []
+    for s, d, dh, v in items:
+        key = id(v)
+        if cache is not None and key in cache:
+            parts.append(cache[key])
+            continue
+        mb = MeshBuilder(1e9, -1e9)
+        c, _, n, h = world.route.frame(s)
+        vehicle(
+            mb,
+            0.0,
+            c + d * n,
+            float(h) + dh,
+            v["length_m"],
+            v["width_m"],
+            v["height_m"],
+            "paint",
+            tuple(v["tint"]),
+        )
+        verts = mb.build()[0]
+        if cache is not None and v["direction"] == "parked":
+            cache[key] = verts
+        parts.append(verts)
+    return np.concatenate(parts)
