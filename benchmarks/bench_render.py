@@ -2,9 +2,12 @@
 
     python benchmarks/bench_render.py [--size 640x480] [--frames 100] [--scenario demo]
 
-Measures (1) the renderer alone (scene + sensor pass + read-back) over the four cameras of
-consecutive frames, and (2) end to end through ``placecam.synth.generate`` (render, JPEG
-encode, write) on one traverse, both on the same route.
+Measures, on the query traverse of the same route:
+1. the renderer alone: one OpenGL context (llvmpipe with a thread per core), scene + sensor
+   pass + read-back, four cameras per frame;
+2. rendering and writing (render, JPEG encode, atomic write) in steady state, with one
+   renderer in this process and with one renderer process per core, after their set-up;
+3. ``placecam.synth.generate`` end to end for the same frames (world, set-up, kapture files).
 """
 
 from __future__ import annotations
@@ -31,6 +34,54 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
+def _renderer_only(world, plans, w, h):
+    from placecam.synth.conditions import CONDITIONS
+    from placecam.synth.render import Renderer
+    from placecam.synth.rig import CAMERA_NAMES, make_rig
+    from placecam.synth.scene import CHUNK_M, MARGIN_BEFORE
+    from placecam.synth.textures import make_textures
+
+    rig = make_rig(0, w, h)
+    r = Renderer(w, h, make_textures(0))
+    opaque, alpha = world.mesh()
+    r.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
+    name = r.ctx.info.get("GL_RENDERER", "?")
+    plan, cond = plans["query"], CONDITIONS["query"]
+    n = 0
+    t0 = time.perf_counter()
+    for i in range(len(plan.s)):
+        for c in CAMERA_NAMES:
+            P = rig.true_cam_from_rig[c] * plan.rig_from_world[i]
+            blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
+            r.render(P.R, P.tvec, rig.cameras[c].params, float(plan.s[i]), cond, blur, n)
+            n += 1
+    ips = n / (time.perf_counter() - t0)
+    r.release()
+    return n, ips, name
+
+
+def _steady(world, plans, w, h, workers, tmp):
+    """(set-up s, images, images/s) of FramePool after its workers are up."""
+    from placecam.synth.render_frames import FramePool, RenderSetup
+    from placecam.synth.rig import make_rig
+    from placecam.synth.writer import EPOCH
+
+    setup = RenderSetup(world, make_rig(0, w, h), plans, EPOCH, 0, w, h)
+    frames = list(range(len(plans["query"].s)))
+    warm = frames[: 2 * workers]  # one small block per worker starts and loads each renderer
+    root = Path(tmp) / f"w{workers}"
+    t0 = time.perf_counter()
+    pool = FramePool(setup, workers)
+    pool.render("query", warm, root)
+    setup_s = time.perf_counter() - t0
+    rest = frames[len(warm) :]
+    t0 = time.perf_counter()
+    pool.render("query", rest, root)
+    dt = time.perf_counter() - t0
+    pool.close()
+    return setup_s, 4 * len(rest), 4 * len(rest) / dt
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", default="640x480,480x360", help="comma-separated WxH")
@@ -41,54 +92,30 @@ def main() -> None:
     sizes = [tuple(int(v) for v in sz.split("x")) for sz in args.size.split(",")]
 
     from placecam.synth import build, generate
-    from placecam.synth.conditions import CONDITIONS
-    from placecam.synth.render import Renderer
-    from placecam.synth.rig import CAMERA_NAMES, make_rig
-    from placecam.synth.scene import CHUNK_M, MARGIN_BEFORE
-    from placecam.synth.textures import make_textures
+    from placecam.synth.render_frames import default_workers
 
     length = float(args.frames) + 1.0
-    sc, world, plans = build(args.scenario, 0, length)
-    rows, setup_s, renderer_name = [], 0.0, "?"
+    _, world, plans = build(args.scenario, 0, length)
+    cores = default_workers()
+    rows, notes, renderer_name = [], [], "?"
     for w, h in sizes:
-        rig = make_rig(0, w, h)
-        t0 = time.perf_counter()
-        r = Renderer(w, h, make_textures(0))
-        opaque, alpha = world.mesh()
-        r.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
-        setup_s = time.perf_counter() - t0
-        renderer_name = r.ctx.info.get("GL_RENDERER", "?")
-        plan, cond = plans["query"], CONDITIONS["query"]
-        n = 0
-        t0 = time.perf_counter()
-        for i in range(len(plan.s)):
-            for c in CAMERA_NAMES:
-                P = rig.true_cam_from_rig[c] * plan.rig_from_world[i]
-                r.render(
-                    P.R,
-                    P.tvec,
-                    rig.cameras[c].params,
-                    float(plan.s[i]),
-                    cond,
-                    -P.R @ (plan.velocity[i] * cond["exposure_s"]),
-                    n,
-                )
-                n += 1
-        render_ips = n / (time.perf_counter() - t0)
-        r.release()
+        n, ips, renderer_name = _renderer_only(world, plans, w, h)
+        rows.append(f"| renderer alone, 1 context ({os.cpu_count()} llvmpipe threads) | {n} | "
+                    f"{w}x{h} | {ips:.1f} |")
+        with tempfile.TemporaryDirectory() as tmp:
+            for k in sorted({1, cores}):
+                setup_s, n_img, ips = _steady(world, plans, w, h, k, tmp)
+                label = "1 renderer in-process" if k == 1 else f"{k} renderer processes"
+                rows.append(f"| render + JPEG + write, steady state, {label} | {n_img} | "
+                            f"{w}x{h} | **{ips:.1f}** |")
+                notes.append(f"{w}x{h}, {label}: set-up {setup_s:.1f} s")
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             generate(tmp, args.scenario, 0, length, (w, h), ["query"], progress=False)
             e2e_s = time.perf_counter() - t0
             n_img = sum(1 for _ in Path(tmp).rglob("*.jpg"))
-        rows.append(
-            f"| renderer only (scene + sensor pass + read-back) | {n} | {w}x{h} | "
-            f"{render_ips:.1f} |"
-        )
-        rows.append(
-            f"| generate() end to end (incl. world, JPEG, kapture) | {n_img} | {w}x{h} | "
-            f"{n_img / e2e_s:.1f} |"
-        )
+        rows.append(f"| generate() end to end (world, set-up, JPEG, kapture) | {n_img} | "
+                    f"{w}x{h} | {n_img / e2e_s:.1f} |")
 
     cmd = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *sys.argv[1:]])
     lines = [
@@ -103,8 +130,10 @@ def main() -> None:
         "|---|---|---|---|",
         *rows,
         "",
-        f"Renderer set-up (textures, mesh, context): {setup_s:.1f} s. Target: >= 50 images/s "
-        "at 640x480 on 2 cores.",
+        "Set-up (worker start, textures, mesh upload) before the steady state: "
+        + "; ".join(notes)
+        + f". generate() uses {cores} renderer process(es) here (one per core). "
+        "Target: >= 50 images/s at 640x480 on 2 cores.",
         "",
     ]
     text = "\n".join(lines)

@@ -161,11 +161,20 @@ def test_roadside_structure_per_environment_overpasses_billboards_car_parks_furn
         per = 5 if g["kind"] == "parking" else 12
         expected = (g["s_end_m"] - g["s_start_m"]) / per
         assert abs(len(cars) - expected) <= 3 * np.sqrt(expected) + 1, g
-        # in bays: nose-in across the route, rows 6 m apart, bays 2.6 m wide: no overlap
-        sd = np.array([[o["s"], abs(o["d"])] for o in cars]).reshape(-1, 2)
-        for i in range(len(sd)):
-            gap = np.abs(sd[i + 1 :] - sd[i])
-            assert not ((gap[:, 0] < 2.5) & (gap[:, 1] < 4.6)).any(), g
+        # in bays: no two cars' footprints (4.5 x 1.8 m, as drawn) intersect on the ground,
+        # and every car stands wholly on its lot
+        lot = paved[0]
+        feet = [_car_footprint(world, o) for o in cars]
+        for i in range(len(feet)):
+            for j in range(i + 1, len(feet)):
+                assert not _quads_overlap(feet[i], feet[j]), (g, cars[i], cars[j])
+        for o, f in zip(cars, feet, strict=True):
+            c, t, n, _ = world.route.frame(o["s"])
+            along, across = (f - c) @ t, np.abs((f - c) @ n)
+            assert (along >= lot["s0"] - o["s"] - 0.05).all() and (
+                along <= lot["s1"] - o["s"] + 0.05
+            ).all(), o
+            assert (across >= lot["d0"]).all() and (across <= lot["d1"]).all(), o
     # kerbside furniture: ~9 m apart (x 0.4-1.6) on both urban sidewalks, less the stations
     # next to a street light
     assert 2 * 2000 / 9 * 0.7 < count("furniture", "urban") < 2 * 2000 / 9 * 1.2
@@ -191,6 +200,77 @@ def test_roadside_structure_per_environment_overpasses_billboards_car_parks_furn
             if o["kind"] in ("building", "house"):
                 clear = o["s1"] < ov["s"] - 6 or o["s0"] > ov["s"] + 6 or o["dnear"] >= ov["half"]
                 assert clear, o
+
+
+def _car_footprint(world, o) -> np.ndarray:
+    """The four ground corners [4 x 2] of a parked car as ``_mesh_car`` draws it."""
+    c, _, n, h = world.route.frame(o["s"])
+    p, a = c + o["d"] * n, float(h) + o["heading"]
+    u, v = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+    return np.array(
+        [p + x * 2.25 * u + y * 0.9 * v for x, y in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    )
+
+
+def _quads_overlap(p: np.ndarray, q: np.ndarray) -> bool:
+    """Separating-axis test of two convex quadrilaterals."""
+    for poly in (p, q):
+        for k in range(4):
+            e = poly[(k + 1) % 4] - poly[k]
+            axis = np.array([-e[1], e[0]])
+            if (p @ axis).max() < (q @ axis).min() or (q @ axis).max() < (p @ axis).min():
+                return False
+    return True
+
+
+def test_the_overlap_test_of_parked_cars_sees_an_overlap():
+    a = np.array([[0, 0], [4.5, 0], [4.5, 1.8], [0, 1.8]], float)
+    assert _quads_overlap(a, a + [4.0, 1.0]) and not _quads_overlap(a, a + [0.0, 1.85])
+
+
+def test_a_board_is_a_thin_box_with_no_two_faces_in_one_plane():
+    from placecam.synth.mesh import MeshBuilder
+    from placecam.synth.textures import LAYER_INDEX
+
+    mb = MeshBuilder(20.0, 0.0)
+    mb.board(0.0, [0.0, 4.5], [0.0, -4.5], 3.0, 6.0, "billboard", 0.2)
+    v, _, _ = mb.build()
+    quads = v.reshape(-1, 6, 14)
+    assert len(quads) == 6  # front, back, two ends, top, bottom
+    planes = set()
+    centre = np.array([0.0, 0.0, 4.5])
+    for q in quads:
+        n = q[0, 3:6]
+        planes.add((tuple(np.round(n, 6)), round(float(q[0, :3] @ n), 6)))
+        assert np.allclose((q[:, :3] - q[0, :3]) @ n, 0, atol=1e-5)  # flat ...
+        assert (q[:, :3].mean(0) - centre) @ n > 0.09  # ... with its normal outwards
+    assert len(planes) == 6
+    front = [q for q in quads if q[0, 8] == LAYER_INDEX["billboard"]]
+    # seen from -x looking along +x, a = (0, 4.5) is on the viewer's left: the front faces -x,
+    # 0.1 m before the board's middle plane, the back 0.1 m behind it
+    assert len(front) == 1 and np.allclose(front[0][:, 0], -0.1)
+    assert np.allclose(front[0][0, 3:6], [-1, 0, 0])
+    back = [q for q in quads if np.allclose(q[0, 3:6], [1, 0, 0])]
+    assert len(back) == 1 and np.allclose(back[0][:, 0], 0.1)
+
+
+def test_sound_walls_carry_their_cap_band_along_the_top():
+    from placecam.synth.mesh import MeshBuilder
+    from placecam.synth.scene import CHUNK_M, MARGIN_BEFORE, World
+    from placecam.synth.textures import LAYER_INDEX
+
+    sc = SCENARIOS["paper"]
+    world = World.generate(0, list(sc.logs), sc.layout)
+    walls = [o for o in world.objects if o["kind"] == "building" and o["layer"] == "sound_wall"]
+    assert len(walls) >= 5
+    for o in walls[:5]:
+        mb = MeshBuilder(CHUNK_M, -MARGIN_BEFORE)
+        world._mesh_building(mb, o, False)
+        v, _, _ = mb.build()
+        side = v[(v[:, 8] == LAYER_INDEX["sound_wall"]) & (np.abs(v[:, 5]) < 0.5)]
+        top = side[np.isclose(side[:, 2], o["h"])]
+        # v = 1 (mod 1) at the top of the wall: the top of the texture, where the cap is
+        assert len(top) > 0 and np.allclose(np.mod(top[:, 7] + 1e-6, 1.0), 1e-6, atol=1e-4)
 
 
 def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():
@@ -406,11 +486,23 @@ def test_logs_csv_spans_the_training_trajectory(small):
     assert np.allclose(logs.s_end_m.iloc[:-1].values, logs.s_start_m.iloc[1:].values)
 
 
-def test_same_arguments_give_identical_bytes_and_a_rerun_renders_nothing(tmp_path):
+def test_same_arguments_give_identical_bytes_and_a_rerun_renders_nothing(tmp_path, monkeypatch):
+    import placecam.synth.render_frames as render_frames
+
     a, b = tmp_path / "a", tmp_path / "b"
-    for out in (a, b):
+    # one renderer in this process, or two renderer processes sharing the frames one by one:
+    # the same bytes
+    monkeypatch.setattr(render_frames, "FRAMES_PER_TASK", 1)
+    for out, workers in ((a, 1), (b, 2)):
         generate(
-            out, "tiny", seed=5, length_m=10, size=(128, 96), traverses=["query"], progress=False
+            out,
+            "tiny",
+            seed=5,
+            length_m=10,
+            size=(128, 96),
+            traverses=["query"],
+            progress=False,
+            workers=workers,
         )
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
     assert len(files) > 30
@@ -443,6 +535,46 @@ def test_same_arguments_give_identical_bytes_and_a_rerun_renders_nothing(tmp_pat
     generate(c, "tiny", seed=5, **kw)
     for f in files:
         assert (c / f).read_bytes() == (b / f).read_bytes(), f
+
+
+def test_a_renderer_process_that_dies_is_replaced_and_its_frames_rendered_again(
+    tmp_path, monkeypatch
+):
+    import os
+    import signal
+
+    import placecam.synth.render_frames as render_frames
+    from placecam.synth.render_frames import FramePool, RenderSetup
+    from placecam.synth.rig import make_rig
+    from placecam.synth.writer import EPOCH
+
+    monkeypatch.setattr(render_frames, "FRAMES_PER_TASK", 1)
+    _, world, plans = build("tiny", seed=5, length_m=10)
+    setup = RenderSetup(world, make_rig(5, 128, 96), plans, EPOCH, 5, 128, 96)
+    todo = list(range(len(plans["query"].s)))
+    pool = FramePool(setup, 2)
+    killed = []
+
+    def kill_one_worker(n):
+        if not killed:  # after the first frame: SIGKILL one renderer process
+            pid = next(iter(pool.pool._processes))
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    try:
+        pool.render("query", todo, tmp_path / "a", on_done=kill_one_worker)
+    finally:
+        pool.close()
+    assert len(killed) == 1
+    local = FramePool(setup, 1)
+    try:
+        local.render("query", todo, tmp_path / "b")
+    finally:
+        local.close()
+    files = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*.jpg"))
+    assert len(files) == 4 * len(todo)
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 
 
 def test_cli_synth_writes_a_dataset(tmp_path):

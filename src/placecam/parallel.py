@@ -87,18 +87,23 @@ def _init(initializer, initargs):
         initializer(*initargs)
 
 
-def process_pool(workers: int, initializer=None, initargs=()) -> ProcessPoolExecutor:
+def process_pool(workers: int, initializer=None, initargs=(), context: str | None = None,
+                 env: dict[str, str] | None = None) -> ProcessPoolExecutor:
     """A ``ProcessPoolExecutor`` of ``workers`` single-threaded (BLAS/OpenMP) processes.
 
-    The platform's default start method (fork on Linux: scripts need no ``__main__`` guard);
-    each worker sets its OpenBLAS thread count to 1 before ``initializer`` runs, and the
-    thread environment variables are 1 while the workers start (for spawned workers).
+    ``context``: the start method (None: the platform's default, fork on Linux, where scripts
+    need no ``__main__`` guard; "spawn" starts fresh interpreters, which need one). Each
+    worker sets its OpenBLAS thread count to 1 before ``initializer`` runs; the thread
+    environment variables are 1, and ``env`` is set, while the workers start.
     """
-    old = {k: os.environ.get(k) for k in _THREAD_VARS}
+    import multiprocessing
+
+    extra = {k: "1" for k in _THREAD_VARS} | dict(env or {})
+    old = {k: os.environ.get(k) for k in extra}
     try:
-        for k in _THREAD_VARS:
-            os.environ[k] = "1"
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_init,
+        os.environ.update(extra)
+        ctx = multiprocessing.get_context(context) if context else None
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
                                    initargs=(initializer, tuple(initargs)))
         for _ in range(workers):  # start the workers now, while the variables are set
             pool.submit(os.getpid)

@@ -5,14 +5,17 @@ suburban) is driven four times by a car with four cameras (FL, FR, SL, SR); ever
 rendered (moderngl, headless EGL) and each traverse is written as a kapture dataset.
 
     from placecam.synth import generate
-    paths = generate("out", scenario="tiny", seed=0)   # {"mapping": Path, ...}
+
+    if __name__ == "__main__":  # generate() starts renderer processes (one per core)
+        paths = generate("out", scenario="tiny", seed=0)   # {"mapping": Path, ...}
 
 Modules: ``textures`` (procedural texture layers), ``environments`` (the five types),
 ``route`` (centreline), ``scene`` (layout and geometry), ``mesh`` (triangles), ``rig``
 (cameras and calibration), ``conditions`` (lighting, season, weather, sensor), ``traverses``
 (trajectories, GNSS, traffic), ``render`` (the rasterizer), ``writer`` (``generate``),
-``scenarios`` (tiny, demo, paper), ``contact`` (contact sheet), ``check`` (localizability and difficulty calibration, run through the
-pipeline's own features, mapping and localization stages).
+``render_frames`` (frames to JPEG files, in renderer processes), ``scenarios`` (tiny, demo,
+paper), ``contact`` (contact sheet), ``check`` (localizability and difficulty calibration, run
+through the pipeline's own features, mapping and localization stages).
 """
 
 from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario

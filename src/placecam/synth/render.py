@@ -119,7 +119,8 @@ void main() {
         vec2 b = project(p + 0.5 * blur);
         if (length(b - a) > 40.0) b = a + normalize(b - a) * 40.0;
         col = vec3(0.0);
-        // one bilinear tap per 2 pixels of blur (each tap averages two pixels), at most 4
+        // a bilinear tap per 2 pixels of the blur streak, at most 4: a streak under 2 px
+        // gets one tap (no blur), a longer one is sampled every 2 px (world version 4)
         int N = clamp(int(ceil(0.5 * length(b - a))), 1, 4);
         for (int i = 0; i < N; i++) {
             vec2 q = mix(a, b, (float(i) + 0.5) / float(N));

@@ -7,20 +7,23 @@ blocks of consecutive frames. On Mesa's llvmpipe one single-threaded renderer pe
 one renderer with a thread per core (the vertex stage, Python and the JPEG encoder run on one
 thread; with a process per core they overlap the other process's rasterization), and the
 bytes are the same either way. Workers are spawned, not forked, so a parent that holds an
-OpenGL context of its own (a notebook, a test) is never copied into them.
+OpenGL context of its own (a notebook, a test) is never copied into them; a script that
+starts them needs the ``if __name__ == "__main__":`` guard.
 """
 
 from __future__ import annotations
 
 import io
-import multiprocessing
+import logging
 import os
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import PlacecamError
 from .conditions import (
     CAMERA_GAIN_SIGMA,
     CONDITIONS,
@@ -32,6 +35,8 @@ from .mesh import MeshBuilder
 from .rig import CAMERA_NAMES, Rig
 from .scene import CHUNK_M, MARGIN_BEFORE, World, vehicle
 from .traverses import TRAVERSE_INDEX, TraversePlan, vehicles_at
+
+log = logging.getLogger(__name__)
 
 FRAMES_PER_TASK = 8  # consecutive frames per task: a worker's parked-car cache stays warm
 
@@ -112,26 +117,48 @@ class FrameRenderer:
 
 
 def default_workers() -> int:
-    """One renderer per core, at most 8 (each holds ~0.5 GB of textures and mesh)."""
-    return max(1, min(8, os.cpu_count() or 1))
+    """One renderer per core this process may use, at most 8 (each holds ~0.5 GB)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(8, cores))
 
 
 class FramePool:
-    """Renders blocks of frames with ``workers`` renderers; ``workers`` = 1 stays in-process."""
+    """Renders blocks of frames with ``workers`` renderers; ``workers`` = 1 stays in-process.
+
+    Worker processes are spawned (a fresh interpreter each): a script that calls
+    :func:`placecam.synth.generate` at its top level needs the usual
+    ``if __name__ == "__main__":`` guard. A worker that dies (a crash in the OpenGL driver,
+    the out-of-memory killer) is replaced and its unfinished blocks are rendered again, at
+    most ``RETRIES`` times; the images are the same bytes either way.
+    """
+
+    RETRIES = 2
 
     def __init__(self, setup: RenderSetup, workers: int):
+        self.setup = setup
         self.workers = max(1, int(workers))
         self.local: FrameRenderer | None = None
-        self.pool: ProcessPoolExecutor | None = None
+        self.pool = None
         if self.workers == 1:
             self.local = FrameRenderer(setup)
         else:
-            self.pool = ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(setup,),
-            )
+            self._start()
+
+    def _start(self) -> None:
+        from ..parallel import process_pool
+
+        # the cores shared out: one rasterizer thread per worker when workers = cores
+        threads = max(1, default_workers() // self.workers)
+        self.pool = process_pool(
+            self.workers,
+            _init_worker,
+            (self.setup,),
+            context="spawn",
+            env={"LP_NUM_THREADS": str(threads)},
+        )
 
     def render(self, name: str, todo: list[int], root: Path, on_done=None) -> None:
         """Render frames ``todo`` of traverse ``name`` into ``root``; ``on_done(n)`` per block."""
@@ -144,9 +171,25 @@ class FramePool:
                 if on_done is not None:
                     on_done(n)
             return
-        assert self.pool is not None
-        # keep a few blocks queued per worker: enough to keep them busy, few enough that an
-        # error (or Ctrl-C) stops the run soon
+        for attempt in range(self.RETRIES + 1):
+            try:
+                self._run(name, blocks, root, on_done)
+                return
+            except BrokenProcessPool as exc:
+                self.close()
+                if attempt == self.RETRIES:
+                    raise PlacecamError(
+                        f"renderer processes died {attempt + 1} times while rendering {name} "
+                        f"({exc}). If generate() is called from a script, put the call under "
+                        "`if __name__ == '__main__':`; workers=1 renders in this process."
+                    ) from exc
+                log.warning("a renderer process died (%s); starting new ones", exc)
+                blocks = [b for b in blocks if not _block_done(root, b)]
+                self._start()
+
+    def _run(self, name, blocks, root, on_done) -> None:
+        # a few blocks queued per worker: enough to keep them busy, few enough that an error
+        # (or Ctrl-C) stops the run soon
         queue = iter(blocks)
         running = set()
         for b in queue:
@@ -172,21 +215,38 @@ class FramePool:
             self.pool = None
 
 
-_WORKER: FrameRenderer | None = None  # the worker process's renderer (one per process)
+def _block_done(root: Path, frames: list[int]) -> bool:
+    return all((root / image_name(c, i)).exists() for i in frames for c in CAMERA_NAMES)
+
+
+# the worker process's renderer, or the error that kept it from starting (one per process)
+_WORKER: FrameRenderer | None = None
+_WORKER_ERROR: BaseException | None = None
 
 
 def _init_worker(setup: RenderSetup) -> None:
-    global _WORKER
-    # one rasterizer thread per process: the processes themselves fill the cores
-    os.environ["LP_NUM_THREADS"] = "1"
-    from ..parallel import limit_blas_threads
+    global _WORKER, _WORKER_ERROR
+    _die_with_parent()
+    try:
+        _WORKER = FrameRenderer(setup)
+    except Exception as exc:  # e.g. no EGL: raised again, with its message, by the first task
+        _WORKER_ERROR = exc
 
-    limit_blas_threads(1)
-    _WORKER = FrameRenderer(setup)
+
+def _die_with_parent() -> None:
+    """Linux: end this worker when the process that started it dies (even by SIGKILL)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _render_in_worker(name: str, frames: list[int], root: Path) -> int:
-    assert _WORKER is not None, "render worker was not initialised"
+    if _WORKER is None:
+        raise _WORKER_ERROR or PlacecamError("render worker was not initialised")
     return _WORKER.render_frames(name, frames, root)
 
 

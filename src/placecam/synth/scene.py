@@ -39,6 +39,8 @@ FURNITURE_COLOUR = {
 }
 MARGIN_BEFORE = 200.0  # world extends this far before s = 0 and ...
 MARGIN_AFTER = 500.0  # ... this far beyond the end (front cameras look ahead)
+# an overpass deck: its underside and top (m above the road), its length along the route
+DECK_Z0, DECK_Z1, DECK_LENGTH_M = 5.8, 7.4, 12.0
 
 
 @dataclass
@@ -478,8 +480,8 @@ class World:
             )
 
     def _clear_under_decks(self) -> None:
-        """Remove what would stand through an overpass deck (5.8 m up, 12 m along the route,
-        ``half`` m either side): poles, trees, billboards, signs and buildings under it."""
+        """Remove what would stand through an overpass deck (``DECK_Z0`` up, ``DECK_LENGTH_M``
+        along the route, ``half`` m either side): poles, trees, billboards, signs, buildings."""
         decks = [(o["s"], o["half"]) for o in self.objects if o["kind"] == "overpass"]
         if not decks:
             return
@@ -489,10 +491,11 @@ class World:
             for s_o, half in decks:
                 if o["kind"] in reach:
                     r = reach[o["kind"]]
-                    if abs(o["s"] - s_o) < 6.0 + r and abs(o["d"]) < half + r:
+                    if abs(o["s"] - s_o) < DECK_LENGTH_M / 2 + r and abs(o["d"]) < half + r:
                         return True
                 elif o["kind"] in ("building", "house"):
-                    if o["s0"] < s_o + 7.0 and o["s1"] > s_o - 7.0 and o["dnear"] < half:
+                    reach_s = DECK_LENGTH_M / 2 + 1.0
+                    if o["s0"] < s_o + reach_s and o["s1"] > s_o - reach_s and o["dnear"] < half:
                         return True
             return False
 
@@ -557,8 +560,8 @@ class World:
                 # kerb faces
                 mb.wall(s, c1 + hr * n1, c0 + hr * n0, 0, 0.12, "concrete")
                 mb.wall(s, c0 - hr * n0, c1 - hr * n1, 0, 0.12, "concrete")
-            strip(edge, 60.0, env.ground, z=0.02 if env.sidewalk == 0 else 0.1, grime=0.3)
-            strip(-60.0, -edge, env.ground, z=0.02 if env.sidewalk == 0 else 0.1, grime=0.3)
+            strip(edge, 60.0, env.ground, z=verge_z(env), grime=0.3)
+            strip(-60.0, -edge, env.ground, z=verge_z(env), grime=0.3)
             # markings: dashed lane separators, edge lines, centre line or median barrier
             white = (1, 1, 1)
             dash = (s % 12.0) < 3.0
@@ -742,7 +745,7 @@ class World:
         r = self.route
         s = o["s0"]
         # 1 cm above the roadside ground it is laid on (see _road)
-        z = (0.02 if self.env_at(s)[0].sidewalk == 0 else 0.1) + 0.01
+        z = verge_z(self.env_at(s)[0]) + 0.01
         while s < o["s1"] - 0.5:
             b = min(s + 5, o["s1"])
             pts = [
@@ -871,19 +874,19 @@ class World:
             c,
             float(h) + np.pi / 2,
             2 * o["half"],
-            12.0,
-            5.8,
-            7.4,
+            DECK_LENGTH_M,
+            DECK_Z0,
+            DECK_Z1,
             "concrete",
             grime=0.9,
             u_off=o["u"],
         )
-        w = c + 6.0 * t
-        e = c - 6.0 * t
+        w = c + DECK_LENGTH_M / 2 * t
+        e = c - DECK_LENGTH_M / 2 * t
         q = [w - o["half"] * n, w + o["half"] * n, e + o["half"] * n, e - o["half"] * n]
         mb.quad(  # the underside, seen when driving below
             o["s"],
-            [[*p, 5.8] for p in q],
+            [[*p, DECK_Z0] for p in q],
             [[0, 0], [0, 2 * o["half"] / 16], [0.75, 2 * o["half"] / 16], [0.75, 0]],
             "concrete",
             grime=0.9,
@@ -897,13 +900,13 @@ class World:
                 8.0,
                 1.2,
                 0.0,
-                6.2,  # up into the deck (5.8-7.4 m): no face in the underside's plane
+                DECK_Z0 + 0.4,  # up into the deck: no face in the underside's plane
                 "concrete",
                 grime=0.9,
                 u_off=o["u"] + d / 16.0,
             )
         if o["sign"]:  # a guide sign hung on the deck's face, seen from the ego lanes
-            p = c - 6.05 * t - 0.5 * o["piers"][1] * n
+            p = c - (DECK_LENGTH_M / 2 + 0.05) * t - 0.5 * o["piers"][1] * n
             mb.wall(o["s"], p + 3.0 * n, p - 3.0 * n, 5.0, 7.3, "sign", u_off=o["u"])
 
     def _mesh_distant(self, mb, o, later):
@@ -919,6 +922,11 @@ class World:
             "distant",
             u_off=o["u"],
         )
+
+
+def verge_z(env: Environment) -> float:
+    """Height of the roadside ground: at the sidewalk's kerb height where there is one."""
+    return 0.02 if env.sidewalk == 0 else 0.1
 
 
 def vehicle(mb: MeshBuilder, s, centre_xy, heading, length, width, height, layer, tint):
