@@ -4,7 +4,7 @@
 
 Measures, on the query traverse of the same route:
 1. the renderer alone: one OpenGL context (llvmpipe with a thread per core), scene + sensor
-   pass + read-back, four cameras per frame;
+   pass + read-back with the frame's traffic, four cameras per frame, no JPEG;
 2. rendering and writing (render, JPEG encode, atomic write) in steady state, with one
    renderer in this process and with one renderer process per core, after their set-up;
 3. ``placecam.synth.generate`` end to end for the same frames (world, set-up, kapture files).
@@ -34,41 +34,40 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
-def _renderer_only(world, plans, w, h):
-    from placecam.synth.conditions import CONDITIONS
-    from placecam.synth.render import Renderer
-    from placecam.synth.rig import CAMERA_NAMES, make_rig
-    from placecam.synth.scene import CHUNK_M, MARGIN_BEFORE
-    from placecam.synth.textures import make_textures
+def _setup(world, plans, w, h):
+    from placecam.synth.render_frames import RenderSetup
+    from placecam.synth.rig import make_rig
+    from placecam.synth.writer import EPOCH
 
-    rig = make_rig(0, w, h)
-    r = Renderer(w, h, make_textures(0))
-    opaque, alpha = world.mesh()
-    r.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
-    name = r.ctx.info.get("GL_RENDERER", "?")
-    plan, cond = plans["query"], CONDITIONS["query"]
+    return RenderSetup(world, make_rig(0, w, h), plans, EPOCH, 0, w, h)
+
+
+def _renderer_only(world, plans, w, h):
+    """(images, images/s, GL renderer) of one in-process renderer, no JPEG, no writing."""
+    from placecam.synth.render_frames import FrameRenderer
+
+    fr = FrameRenderer(_setup(world, plans, w, h))
+    name = fr.renderer.ctx.info.get("GL_RENDERER", "?")
+    next(fr.frame_images("query", 0))  # loads the mesh outside the timing
     n = 0
     t0 = time.perf_counter()
-    for i in range(len(plan.s)):
-        for c in CAMERA_NAMES:
-            P = rig.true_cam_from_rig[c] * plan.rig_from_world[i]
-            blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
-            r.render(P.R, P.tvec, rig.cameras[c].params, float(plan.s[i]), cond, blur, n)
+    for i in range(len(plans["query"].s)):
+        for _ in fr.frame_images("query", i):
             n += 1
     ips = n / (time.perf_counter() - t0)
-    r.release()
+    fr.release()
     return n, ips, name
 
 
 def _steady(world, plans, w, h, workers, tmp):
     """(set-up s, images, images/s) of FramePool after its workers are up."""
-    from placecam.synth.render_frames import FramePool, RenderSetup
-    from placecam.synth.rig import make_rig
-    from placecam.synth.writer import EPOCH
+    from placecam.synth.render_frames import FRAMES_PER_TASK, FramePool
 
-    setup = RenderSetup(world, make_rig(0, w, h), plans, EPOCH, 0, w, h)
+    setup = _setup(world, plans, w, h)
     frames = list(range(len(plans["query"].s)))
-    warm = frames[: 2 * workers]  # one small block per worker starts and loads each renderer
+    # a block per worker (blocks go to whichever worker is free): all renderers started and
+    # their mesh loaded before the timing
+    warm = frames[: FRAMES_PER_TASK * workers]
     root = Path(tmp) / f"w{workers}"
     t0 = time.perf_counter()
     pool = FramePool(setup, workers)

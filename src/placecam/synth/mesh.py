@@ -80,11 +80,9 @@ class MeshBuilder:
         a = np.asarray(a, np.float64)
         b = np.asarray(b, np.float64)
         su, sv = LAYERS[layer]
-        r = b - a
-        length = float(np.hypot(*r))
+        length, n2 = _span(a, b)
         if length < 1e-6:
             return
-        n2 = np.array([r[1], -r[0]]) / length
         a = a + out * n2
         b = b + out * n2
         corners = [[a[0], a[1], z0], [b[0], b[1], z0], [b[0], b[1], z1], [a[0], a[1], z1]]
@@ -120,12 +118,10 @@ class MeshBuilder:
         edges, so no two faces share a plane."""
         a = np.asarray(a, np.float64)
         b = np.asarray(b, np.float64)
-        r = b - a
-        length = float(np.hypot(*r))
+        length, n2 = _span(a, b)  # n2: the front's outward normal
         if length < 1e-6:
             return
         h = thickness / 2
-        n2 = np.array([r[1], -r[0]]) / length  # the front's outward normal
         self.wall(s, a, b, z0, z1, layer, u_off=u_off, tint=tint, grime=grime, out=h)
         self.wall(s, b, a, z0, z1, "paint", tint=back_tint, out=h)
         fa, fb, ba, bb = a + h * n2, b + h * n2, a - h * n2, b - h * n2
@@ -199,3 +195,12 @@ class MeshBuilder:
             starts.append(n)
         verts = np.concatenate(arrays) if arrays else np.zeros((0, VERTEX_FLOATS), np.float32)
         return verts, np.asarray(keys, np.int64), np.asarray(starts, np.int64)
+
+
+def _span(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray]:
+    """Length of a -> b (xy) and the outward normal of a wall along it, cross(b - a, up)."""
+    r = b - a
+    length = float(np.hypot(*r))
+    if length < 1e-6:
+        return length, np.zeros(2)
+    return length, np.array([r[1], -r[0]]) / length

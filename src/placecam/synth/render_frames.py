@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlacecamError
+from ..fileio import atomic_write
 from .conditions import (
     CAMERA_GAIN_SIGMA,
     CONDITIONS,
@@ -87,28 +88,33 @@ class FrameRenderer:
             self.sensor[name] = (gain, cam)
         return self.sensor[name]
 
-    def render_frames(self, name: str, frames: list[int], root: Path) -> int:
-        """Render and write the four images of each frame in ``frames``; returns the count."""
+    def frame_images(self, name: str, i: int):
+        """The four images of frame ``i`` of traverse ``name``: (camera, H x W x 3 uint8)."""
         st = self.setup
         plan, cond = st.plans[name], CONDITIONS[name]
         self._use_epoch(st.epochs[name])
         gain, cam_gain = self._sensor(name)
+        self.renderer.set_dynamic(_traffic_vertices(st.world, plan, i, self.parked))
+        for k, c in enumerate(CAMERA_NAMES):
+            P = st.rig.true_cam_from_rig[c] * plan.rig_from_world[i]
+            cc = dict(
+                cond,
+                exposure=cond["exposure"] * gain[i] * cam_gain[c],
+                sway_phase=cond.get("sway_phase", 0.0) + SWAY_PHASE_PER_FRAME * i,
+            )
+            img_seed = (
+                st.seed * 1_000_003 + TRAVERSE_INDEX[name] * 100_019 + i * 7 + k
+            ) & 0xFFFFFFFF
+            blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
+            img = self.renderer.render(
+                P.R, P.tvec, st.rig.cameras[c].params, float(plan.s[i]), cc, blur, img_seed
+            )
+            yield c, img
+
+    def render_frames(self, name: str, frames: list[int], root: Path) -> int:
+        """Render and write the four images of each frame in ``frames``; returns the count."""
         for i in frames:
-            self.renderer.set_dynamic(_traffic_vertices(st.world, plan, i, self.parked))
-            for k, c in enumerate(CAMERA_NAMES):
-                P = st.rig.true_cam_from_rig[c] * plan.rig_from_world[i]
-                cc = dict(
-                    cond,
-                    exposure=cond["exposure"] * gain[i] * cam_gain[c],
-                    sway_phase=cond.get("sway_phase", 0.0) + SWAY_PHASE_PER_FRAME * i,
-                )
-                img_seed = (
-                    st.seed * 1_000_003 + TRAVERSE_INDEX[name] * 100_019 + i * 7 + k
-                ) & 0xFFFFFFFF
-                blur = -P.R @ (plan.velocity[i] * cond["exposure_s"])
-                img = self.renderer.render(
-                    P.R, P.tvec, st.rig.cameras[c].params, float(plan.s[i]), cc, blur, img_seed
-                )
+            for c, img in self.frame_images(name, i):
                 save_jpeg(img, root / image_name(c, i))
         return len(frames)
 
@@ -184,7 +190,7 @@ class FramePool:
                         "`if __name__ == '__main__':`; workers=1 renders in this process."
                     ) from exc
                 log.warning("a renderer process died (%s); starting new ones", exc)
-                blocks = [b for b in blocks if not _block_done(root, b)]
+                blocks = [b for b in blocks if not all(frame_rendered(root, i) for i in b)]
                 self._start()
 
     def _run(self, name, blocks, root, on_done) -> None:
@@ -215,8 +221,9 @@ class FramePool:
             self.pool = None
 
 
-def _block_done(root: Path, frames: list[int]) -> bool:
-    return all((root / image_name(c, i)).exists() for i in frames for c in CAMERA_NAMES)
+def frame_rendered(root: Path, i: int) -> bool:
+    """Whether all four images of frame ``i`` are in ``root`` (records_data)."""
+    return all((root / image_name(c, i)).exists() for c in CAMERA_NAMES)
 
 
 # the worker process's renderer, or the error that kept it from starting (one per process)
@@ -258,9 +265,7 @@ def save_jpeg(img: np.ndarray, path: Path) -> None:
     Image.fromarray(img).save(
         buf, format="JPEG", quality=JPEG_QUALITY, subsampling=0, optimize=False
     )
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: tmp.write_bytes(buf.getvalue()))
 
 
 def _traffic_vertices(world: World, plan: TraversePlan, i: int, cache: dict | None = None):

@@ -24,7 +24,7 @@ from ..errors import InputError
 from ..fileio import read_json, write_json, write_table
 from ..kapture_io import write_trajectories, write_traverse
 from .conditions import CONDITIONS, JPEG_QUALITY
-from .render_frames import FramePool, RenderSetup, default_workers, image_name
+from .render_frames import FramePool, RenderSetup, default_workers, frame_rendered, image_name
 from .rig import (
     CALIB_POS_SIGMA_M,
     CALIB_ROT_SIGMA_DEG,
@@ -193,11 +193,7 @@ def _check_resumable(scene_json: Path, desc: dict) -> None:
 
 def _missing_images(path: Path, plan: TraversePlan) -> list[int]:
     root = path / "sensors" / "records_data"
-    return [
-        i
-        for i in range(len(plan.s))
-        if not all((root / image_name(c, i)).exists() for c in CAMERA_NAMES)
-    ]
+    return [i for i in range(len(plan.s)) if not frame_rendered(root, i)]
 
 
 def _render_traverse(pool: FramePool, name: str, path: Path, todo: list[int], progress: bool):
