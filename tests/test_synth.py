@@ -256,7 +256,7 @@ def test_a_board_is_a_thin_box_with_no_two_faces_in_one_plane():
 
 def test_sound_walls_carry_their_cap_band_along_the_top():
     from placecam.synth.mesh import MeshBuilder
-    from placecam.synth.scene import CHUNK_M, MARGIN_BEFORE, World
+    from placecam.synth.scene import CHUNK_M, MARGIN_BEFORE, SOUND_WALL_TOP_V, World
     from placecam.synth.textures import LAYER_INDEX
 
     sc = SCENARIOS["paper"]
@@ -269,8 +269,11 @@ def test_sound_walls_carry_their_cap_band_along_the_top():
         v, _, _ = mb.build()
         side = v[(v[:, 8] == LAYER_INDEX["sound_wall"]) & (np.abs(v[:, 5]) < 0.5)]
         top = side[np.isclose(side[:, 2], o["h"])]
-        # v = 1 (mod 1) at the top of the wall: the top of the texture, where the cap is
-        assert len(top) > 0 and np.allclose(np.mod(top[:, 7] + 1e-6, 1.0), 1e-6, atol=1e-4)
+        # the top of the wall in the texture's cap band (its top 0.35 m of 6 m), just under
+        # v = 1, where the texture wraps round to its bottom row
+        v_top = np.mod(top[:, 7], 1.0)
+        assert len(top) > 0 and np.allclose(v_top, SOUND_WALL_TOP_V, atol=1e-4)
+        assert 1.0 - 0.35 / 6.0 < SOUND_WALL_TOP_V < 1.0 - 1.0 / 256
 
 
 def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():

@@ -16,6 +16,9 @@ ALPHA = 2.0
 UP = np.array([0.0, 0.0, 1.0])
 
 
+GROUND_CHUNK = 10**9  # chunk id of the ground plane under everything: drawn last, always
+
+
 class MeshBuilder:
     """Collects quads per chunk index; ``build`` returns one vertex array sorted by chunk."""
 

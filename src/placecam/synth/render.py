@@ -1,9 +1,16 @@
 """Rasterizer of the synthetic world: moderngl with a standalone (headless) EGL context.
 
 Two passes per image. The scene pass draws textured, sun-lit, fogged triangles into a colour
-and a depth texture. The sensor pass turns that into what a camera records: sky, motion blur
-from the depth and the camera's own motion during the exposure, exposure gain, contrast
-(rain), vignetting, and shot plus read noise from a per-image seeded hash. The projection
+and a depth texture, and then the sky where nothing was drawn. The sensor pass turns that
+into what a camera records: motion blur from the depth and the camera's own motion during
+the exposure, exposure gain, contrast (rain), vignetting, and shot plus read noise from a
+per-image seeded hash.
+
+For speed on a software rasterizer (Mesa's llvmpipe), which runs both sides of a shader's
+branches, each kind of surface has its own program (with or without the stain lookups, the
+foliage colouring, ``discard``), the surfaces go near to far (the ground plane last) so that
+early depth rejection spares their shading, and the sky is shaded only where the depth test
+leaves it room (version 5: 42.5 -> 36-37 ms per 640x480 image on one thread). The projection
 is the pinhole model of the camera itself, with COLMAP's pixel convention (the centre of
 the top-left pixel is at (0.5, 0.5)), so the images agree with the intrinsics to the pixel.
 """
@@ -11,10 +18,12 @@ the top-left pixel is at (0.5, 0.5)), so the images agree with the intrinsics to
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import PlacecamError
+from .mesh import GROUND_CHUNK
 
 _SCENE_VS = """
 #version 330
@@ -36,49 +45,88 @@ void main() {
 """
 
 _SCENE_FS = """
-#version 330
 uniform sampler2DArray tex;
 uniform vec3 sun; uniform float sun_strength; uniform float ambient;
-uniform float season; uniform float sway; uniform float sway_phase; uniform float noise_layer; uniform vec3 haze; uniform float fog_density; uniform float wet;
+uniform float season; uniform float sway; uniform float sway_phase; uniform float noise_layer;
+uniform vec3 haze; uniform float fog_density; uniform float wet;
 in vec3 v_world; in vec3 v_nrm; in vec2 v_uv; flat in float v_layer; in vec3 v_tint;
 flat in float v_mat; in float v_grime; in float v_dist;
 out vec4 f_color;
 void main() {
-    float flags = floor(v_mat + 1e-4);
-    float autumn = fract(v_mat + 1e-4) * 1000.0;
-    bool foliage = mod(flags, 2.0) > 0.5;
-    bool alpha = mod(floor(flags / 2.0), 2.0) > 0.5;
     vec2 uv = v_uv;
-    if (foliage && sway > 0.0) {
+#ifdef FOLIAGE
+    float autumn = fract(v_mat + 1e-4) * 1000.0;
+    if (sway > 0.0) {
         // leaves in the wind: a smooth world-anchored warp of the foliage texture whose phase
         // changes from frame to frame and traverse to traverse (foliage never matches exactly)
         uv += sway * vec2(sin(dot(v_world, vec3(2.3, 1.7, 2.9)) + sway_phase),
                           sin(dot(v_world, vec3(-1.9, 2.6, 2.1)) + 1.37 * sway_phase));
     }
+#endif
     vec4 c = texture(tex, vec3(uv, v_layer));
-    if (alpha && c.a < 0.5) discard;
+#ifdef ALPHA_TEST
+    if (c.a < 0.5) discard;
+#endif
     vec3 col = c.rgb * v_tint;
-    if (foliage) {
-        float lum = dot(col, vec3(0.3, 0.59, 0.11));
-        vec3 fall = lum * vec3(1.9, 1.05, 0.35);
-        col = mix(col, fall, clamp(season * autumn, 0.0, 1.0));
-    }
+#ifdef FOLIAGE
+    float lum = dot(col, vec3(0.3, 0.59, 0.11));
+    vec3 fall = lum * vec3(1.9, 1.05, 0.35);
+    col = mix(col, fall, clamp(season * autumn, 0.0, 1.0));
+#endif
     vec3 n = normalize(v_nrm);
-    if (v_grime > 0.0) {
-        // world-anchored stains: two scales of the grey noise layer, 4.8 m and 58 m periods
-        // (not commensurate), so the pattern does not repeat along a street
-        vec2 w = abs(n.z) > 0.5 ? v_world.xy : vec2(v_world.x + v_world.y, v_world.z);
-        float g = texture(tex, vec3(w * 0.21, noise_layer)).r
-                + 0.8 * (texture(tex, vec3(w * 0.0173 + 0.31, noise_layer)).r - 0.5);
-        col *= 1.0 + v_grime * 0.9 * (g - 0.5);
-    }
+#ifdef STAINS
+    // world-anchored stains: two scales of the grey noise layer, 4.8 m and 58 m periods
+    // (not commensurate), so the pattern does not repeat along a street
+    vec2 w = abs(n.z) > 0.5 ? v_world.xy : vec2(v_world.x + v_world.y, v_world.z);
+    float g = texture(tex, vec3(w * 0.21, noise_layer)).r
+            + 0.8 * (texture(tex, vec3(w * 0.0173 + 0.31, noise_layer)).r - 0.5);
+    col *= 1.0 + v_grime * 0.9 * (g - 0.5);
+#endif
     float ndl = dot(n, sun);
-    if (foliage) ndl = abs(ndl) * 0.6 + 0.2;
+#ifdef FOLIAGE
+    ndl = abs(ndl) * 0.6 + 0.2;
+#endif
     float light = ambient + sun_strength * max(ndl, 0.0);
     col *= light;
     if (wet > 0.0 && n.z > 0.9) col *= (1.0 - 0.35 * wet);
     float f = exp(-fog_density * v_dist);
     col = mix(haze, col, f);
+    f_color = vec4(col, 1.0);
+}
+"""
+
+
+def _scene_fs(kind: SurfaceKind) -> str:
+    """The scene fragment shader compiled for one kind of surface (no run-time branches)."""
+    defines = [
+        name
+        for name, on in (
+            ("ALPHA_TEST", kind.alpha),
+            ("STAINS", kind.stained),
+            ("FOLIAGE", kind.foliage),
+        )
+        if on
+    ]
+    return "#version 330\n" + "".join(f"#define {d}\n" for d in defines) + _SCENE_FS
+
+
+_SKY_VS = """
+#version 330
+in vec2 in_pos;
+void main() { gl_Position = vec4(in_pos, 1.0, 1.0); }  // at the far plane: only where empty
+"""
+
+_SKY_FS = """
+#version 330
+uniform mat3 Rt; uniform vec4 K; uniform vec2 size;
+uniform vec3 sun; uniform vec3 sky_zenith; uniform vec3 sky_horizon;
+out vec4 f_color;
+void main() {
+    vec2 img = vec2(gl_FragCoord.x, size.y - gl_FragCoord.y);  // image coords, y down
+    vec3 w = normalize(Rt * vec3((img.x - K.z) / K.x, (img.y - K.w) / K.y, 1.0));
+    float el = clamp(w.z, 0.0, 1.0);
+    vec3 col = mix(sky_horizon, sky_zenith, pow(el, 0.6));
+    col += vec3(1.0, 0.95, 0.8) * 0.5 * pow(max(dot(w, sun), 0.0), 64.0);
     f_color = vec4(col, 1.0);
 }
 """
@@ -92,26 +140,22 @@ void main() { gl_Position = vec4(in_pos, 0.0, 1.0); }
 _POST_FS = """
 #version 330
 uniform sampler2D color; uniform sampler2D depth;
-uniform mat3 Rt; uniform vec4 K; uniform vec2 size; uniform float near; uniform float far;
+uniform vec4 K; uniform vec2 size; uniform float near; uniform float far;
 uniform vec3 blur; uniform float exposure; uniform float contrast;
 uniform float read_noise; uniform float shot_noise; uniform ivec2 noise_offset;
-uniform sampler2D noise;
-uniform vec3 sun; uniform vec3 sky_zenith; uniform vec3 sky_horizon; uniform float vignette;
+uniform sampler2D noise; uniform float vignette;
 out vec4 f_color;
 vec2 to_tex(vec2 img) { return vec2(img.x / size.x, 1.0 - img.y / size.y); }
 vec2 project(vec3 p) { return vec2(K.x * p.x / p.z + K.z, K.y * p.y / p.z + K.w); }
 void main() {
     vec2 img = vec2(gl_FragCoord.x, size.y - gl_FragCoord.y);  // image coords, y down
-    vec2 uv = to_tex(img);
-    float d = texture(depth, uv).r;
-    vec3 ray = vec3((img.x - K.z) / K.x, (img.y - K.w) / K.y, 1.0);
+    ivec2 pix = ivec2(gl_FragCoord.xy);
+    float d = texelFetch(depth, pix, 0).r;
     vec3 col;
     if (d >= 1.0) {
-        vec3 w = normalize(Rt * ray);
-        float el = clamp(w.z, 0.0, 1.0);
-        col = mix(sky_horizon, sky_zenith, pow(el, 0.6));
-        col += vec3(1.0, 0.95, 0.8) * 0.5 * pow(max(dot(w, sun), 0.0), 64.0);
+        col = texelFetch(color, pix, 0).rgb;  // sky, drawn by the scene pass
     } else {
+        vec3 ray = vec3((img.x - K.z) / K.x, (img.y - K.w) / K.y, 1.0);
         float zn = 2.0 * d - 1.0;
         float z = 2.0 * near * far / (far + near - zn * (far - near));
         vec3 p = ray * z;
@@ -119,9 +163,10 @@ void main() {
         vec2 b = project(p + 0.5 * blur);
         if (length(b - a) > 40.0) b = a + normalize(b - a) * 40.0;
         col = vec3(0.0);
-        // a bilinear tap per 2 pixels of the blur streak, at most 4: a streak under 2 px
-        // gets one tap (no blur), a longer one is sampled every 2 px (world version 4)
-        int N = clamp(int(ceil(0.5 * length(b - a))), 1, 4);
+        // bilinear taps at most 2 px apart, at most 4: a streak under 1 px gets one tap (no
+        // blur), one of 1-3 px two, and so on (world version 5; version 4 left streaks under
+        // 2 px unblurred)
+        int N = clamp(int(ceil(0.5 * length(b - a) + 0.5)), 1, 4);
         for (int i = 0; i < N; i++) {
             vec2 q = mix(a, b, (float(i) + 0.5) / float(N));
             col += texture(color, to_tex(q)).rgb;
@@ -186,13 +231,17 @@ class Renderer:
         from .textures import LAYER_INDEX
 
         self.noise_layer = LAYER_INDEX["noise"]
-        # two variants: without ``discard`` (keeps early depth rejection) and with it
-        self.prog = ctx.program(
-            vertex_shader=_SCENE_VS,
-            fragment_shader=_SCENE_FS.replace("if (alpha && c.a < 0.5) discard;", ""),
-        )
-        self.prog_alpha = ctx.program(vertex_shader=_SCENE_VS, fragment_shader=_SCENE_FS)
+        # one scene program per kind of surface, compiled when first needed: llvmpipe runs
+        # both sides of a branch, so each program holds only what its surfaces use (the two
+        # stain lookups, the foliage colouring and sway, ``discard``, which would stop early
+        # depth rejection)
+        self.progs: dict[SurfaceKind, object] = {}
+        tri = np.array([-1, -1, 3, -1, -1, 3], np.float32)
+        tri_vbo = ctx.buffer(tri.tobytes())
+        self.sky = ctx.program(vertex_shader=_SKY_VS, fragment_shader=_SKY_FS)
+        self.sky_vao = ctx.vertex_array(self.sky, [(tri_vbo, "2f", "in_pos")])
         self.post = ctx.program(vertex_shader=_POST_VS, fragment_shader=_POST_FS)
+        self.post_vao = ctx.vertex_array(self.post, [(tri_vbo, "2f", "in_pos")])
         self.color = ctx.texture((self.width, self.height), 4)
         self.color.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self.color.repeat_x = self.color.repeat_y = False
@@ -204,17 +253,14 @@ class Renderer:
         g = np.random.default_rng(12345).normal(128, 40, (1024, 1024, 4))
         self.noise_tex = ctx.texture((1024, 1024), 4, np.clip(g, 0, 255).astype(np.uint8).tobytes())
         self.noise_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        tri = np.array([-1, -1, 3, -1, -1, 3], np.float32)
-        self.post_vao = ctx.vertex_array(self.post, [(ctx.buffer(tri.tobytes()), "2f", "in_pos")])
-        self.vao = None
         self.dyn_vbo = ctx.buffer(reserve=14 * 4 * 6 * 512, dynamic=True)
-        self.dyn_vao = self._vao(self.dyn_vbo)
+        self.dyn_vao = self._vao(self.dyn_vbo, self._program(SurfaceKind(False, False, False)))
         self.n_dyn = 0
-        self.scene = []
+        self.scene: list[_Batch] = []
 
-    def _vao(self, vbo, prog=None):
+    def _vao(self, vbo, prog):
         return self.ctx.vertex_array(
-            prog or self.prog,
+            prog,
             [
                 (
                     vbo,
@@ -228,26 +274,51 @@ class Renderer:
                     "in_grime",
                 )
             ],
+            skip_errors=True,  # a program without stains has no use for some attributes
         )
 
+    def _program(self, kind: SurfaceKind):
+        if kind not in self.progs:
+            self.progs[kind] = self.ctx.program(
+                vertex_shader=_SCENE_VS, fragment_shader=_scene_fs(kind)
+            )
+        return self.progs[kind]
+
     def set_scene(self, opaque, alpha, chunk_m: float, s_min: float) -> None:
-        """``opaque``, ``alpha``: (vertices, chunk ids, chunk starts) from ``World.mesh``."""
-        for vao, vbo, _, _, _ in self.scene:
-            vao.release()
-            vbo.release()
+        """``opaque``, ``alpha``: (vertices, chunk ids, chunk starts) from ``World.mesh``.
+
+        Each is split by kind of surface (stained or not, foliage or not), and each kind is
+        drawn by its own program.
+        """
+        for b in self.scene:
+            b.vao.release()
+            b.vbo.release()
         self.scene = []
-        for (verts, ids, starts), prog in ((opaque, self.prog), (alpha, self.prog_alpha)):
+        for is_alpha, (verts, ids, starts) in ((False, opaque), (True, alpha)):
             if len(verts) == 0:
                 continue
-            vbo = self.ctx.buffer(np.ascontiguousarray(verts, np.float32).tobytes())
-            self.scene.append((self._vao(vbo, prog), vbo, ids, starts, prog))
+            tri = verts[0::3]
+            stained = tri[:, 13] > 0.0
+            foliage = np.floor(tri[:, 12] + 1e-4) % 2 > 0.5
+            for kind in SURFACE_KINDS:
+                if kind.alpha != is_alpha:
+                    continue
+                keep = np.repeat((stained == kind.stained) & (foliage == kind.foliage), 3)
+                if not keep.any():
+                    continue
+                kept_before = np.concatenate([[0], np.cumsum(keep)]).astype(np.int64)
+                vbo = self.ctx.buffer(np.ascontiguousarray(verts[keep], np.float32).tobytes())
+                vao = self._vao(vbo, self._program(kind))
+                self.scene.append(_Batch(vao, vbo, ids, kept_before[starts], is_alpha))
         self.chunk_m, self.s_min = chunk_m, s_min
 
     def set_dynamic(self, vertices: np.ndarray | None) -> None:
-        """Moving objects of the current frame (drawn after the static scene)."""
+        """Moving objects of the current frame (drawn after the static opaque scene)."""
         if vertices is None or len(vertices) == 0:
             self.n_dyn = 0
             return
+        if np.any(vertices[:, 13] > 0.0):
+            raise ValueError("moving objects are drawn without stains: give them grime 0")
         data = np.ascontiguousarray(vertices, np.float32).tobytes()
         if len(data) > self.dyn_vbo.size:
             self.dyn_vbo.orphan(len(data))
@@ -275,65 +346,93 @@ class Renderer:
         import moderngl
 
         ctx = self.ctx
-        for p in (self.prog, self.prog_alpha):
-            p["R"].write(np.asarray(R, np.float32).T.tobytes())  # GLSL is column-major
-            p["t"].value = tuple(float(v) for v in t)
-            p["K"].value = tuple(float(v) for v in K)
-            p["size"].value = (float(self.width), float(self.height))
-            p["near"].value = self.near
-            p["far"].value = self.far
-            for name in ("sun_strength", "ambient", "season", "fog_density", "wet"):
-                p[name].value = float(cond[name])
-            for name in ("sway", "sway_phase"):  # no wind unless the conditions say so
-                p[name].value = float(cond.get(name, 0.0))
-            p["sun"].value = tuple(float(v) for v in cond["sun"])
-            p["haze"].value = tuple(float(v) for v in cond["haze"])
-            p["tex"].value = 0
-            p["noise_layer"].value = float(self.noise_layer)
+        size = (float(self.width), float(self.height))
+        K = tuple(float(v) for v in K)
+        scene_values = {
+            "t": tuple(float(v) for v in t),
+            "K": K,
+            "size": size,
+            "near": self.near,
+            "far": self.far,
+            "sun": tuple(float(v) for v in cond["sun"]),
+            "haze": tuple(float(v) for v in cond["haze"]),
+            "tex": 0,
+            "noise_layer": float(self.noise_layer),
+            **{
+                n: float(cond[n])
+                for n in ("sun_strength", "ambient", "season", "fog_density", "wet")
+            },
+            # no wind unless the conditions say so
+            **{n: float(cond.get(n, 0.0)) for n in ("sway", "sway_phase")},
+        }
+        R_cols = np.asarray(R, np.float32).T.tobytes()  # GLSL is column-major
+        for p in self.progs.values():
+            p["R"].write(R_cols)
+            _set_uniforms(p, scene_values)
         self.fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
+        ctx.depth_func = "<"
         self.fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         self.tex.use(0)
         k0 = int(np.floor((s_along - s_behind - self.s_min) / self.chunk_m))
         k1 = int(np.floor((s_along + s_ahead - self.s_min) / self.chunk_m))
-        for i_vao, (vao, _, ids, starts, _) in enumerate(self.scene):
-            if i_vao == 1 and self.n_dyn:  # moving vehicles are opaque: before alpha
-                self.dyn_vao.render(moderngl.TRIANGLES, vertices=self.n_dyn)
-            i0 = int(np.searchsorted(ids, k0))
-            i1 = int(np.searchsorted(ids, k1, side="right"))
-            if i1 > i0:
-                first = int(starts[i0])
-                vao.render(moderngl.TRIANGLES, vertices=int(starts[i1]) - first, first=first)
-            if ids[-1] >= 10**9:  # the ground plane (last chunk) is always drawn
-                vao.render(
-                    moderngl.TRIANGLES, vertices=int(starts[-1] - starts[-2]), first=int(starts[-2])
-                )
-        if self.n_dyn and len(self.scene) < 2:
+        # near to far as far as it goes, so that early depth rejection spares the shading:
+        # the opaque chunks, the moving vehicles, the ground plane under everything, then
+        # the alpha-tested (foliage, fences)
+        for b in self.scene:
+            if not b.alpha:
+                b.draw_chunks(k0, k1)
+        if self.n_dyn:
             self.dyn_vao.render(moderngl.TRIANGLES, vertices=self.n_dyn)
+        for b in self.scene:
+            if not b.alpha:
+                b.draw_ground()
+        for b in self.scene:
+            if b.alpha:
+                b.draw_chunks(k0, k1)
+                b.draw_ground()
+        # the sky, at the far plane: shaded only where no surface was drawn
+        Rt_cols = np.asarray(R, np.float32).tobytes()  # column-major of R^T is R's rows
+        self.sky["Rt"].write(Rt_cols)
+        _set_uniforms(
+            self.sky,
+            {
+                "K": K,
+                "size": size,
+                "sun": scene_values["sun"],
+                "sky_zenith": tuple(float(v) for v in cond["sky_zenith"]),
+                "sky_horizon": tuple(float(v) for v in cond["sky_horizon"]),
+            },
+        )
+        ctx.depth_func = "<="
+        self.sky_vao.render(moderngl.TRIANGLES, vertices=3)
+        ctx.depth_func = "<"
         # sensor pass
         self.out.use()
         ctx.disable(moderngl.DEPTH_TEST)
-        q = self.post
         self.color.use(1)
         self.depth.use(2)
-        q["color"].value = 1
-        q["depth"].value = 2
-        q["Rt"].write(np.asarray(R, np.float32).tobytes())  # column-major of R^T is R's rows
-        q["K"].value = tuple(float(v) for v in K)
-        q["size"].value = (float(self.width), float(self.height))
-        q["near"].value = self.near
-        q["far"].value = self.far
-        q["blur"].value = tuple(float(v) for v in blur_cam)
-        for name in ("exposure", "contrast", "read_noise", "shot_noise", "vignette"):
-            q[name].value = float(cond[name])
-        off = np.random.default_rng(int(seed) & 0xFFFFFFFF).integers(0, 1024, 2)
-        q["noise_offset"].value = (int(off[0]), int(off[1]))
         self.noise_tex.use(3)
-        q["noise"].value = 3
-        q["sun"].value = tuple(float(v) for v in cond["sun"])
-        q["sky_zenith"].value = tuple(float(v) for v in cond["sky_zenith"])
-        q["sky_horizon"].value = tuple(float(v) for v in cond["sky_horizon"])
+        off = np.random.default_rng(int(seed) & 0xFFFFFFFF).integers(0, 1024, 2)
+        _set_uniforms(
+            self.post,
+            {
+                "color": 1,
+                "depth": 2,
+                "noise": 3,
+                "K": K,
+                "size": size,
+                "near": self.near,
+                "far": self.far,
+                "blur": tuple(float(v) for v in blur_cam),
+                "noise_offset": (int(off[0]), int(off[1])),
+                **{
+                    n: float(cond[n])
+                    for n in ("exposure", "contrast", "read_noise", "shot_noise", "vignette")
+                },
+            },
+        )
         self.post_vao.render(moderngl.TRIANGLES, vertices=3)
         raw = self.out.read(components=3, alignment=1)
         img = np.frombuffer(raw, np.uint8).reshape(self.height, self.width, 3)
@@ -341,3 +440,54 @@ class Renderer:
 
     def release(self) -> None:
         self.ctx.release()
+
+
+@dataclass(frozen=True)
+class SurfaceKind:
+    """What a surface's shading needs: alpha test, stain lookups, foliage colour and sway."""
+
+    alpha: bool
+    stained: bool
+    foliage: bool
+
+
+# the drawing order within the opaque and the alpha-tested surfaces
+SURFACE_KINDS = [
+    SurfaceKind(a, st, fo) for a in (False, True) for st in (False, True) for fo in (False, True)
+]
+
+
+@dataclass
+class _Batch:
+    """Triangles of one surface kind, in chunks along the route, and the program's VAO."""
+
+    vao: object
+    vbo: object
+    ids: np.ndarray  # chunk ids, ascending; the ground plane's is >= GROUND_CHUNK
+    starts: np.ndarray  # first vertex of each chunk, and the end
+    alpha: bool
+
+    def draw_chunks(self, k0: int, k1: int) -> None:
+        """The chunks k0..k1 of the route."""
+        import moderngl
+
+        i0 = int(np.searchsorted(self.ids, k0))
+        i1 = int(np.searchsorted(self.ids, min(k1, GROUND_CHUNK - 1), side="right"))
+        if i1 > i0:
+            first = int(self.starts[i0])
+            self.vao.render(moderngl.TRIANGLES, vertices=int(self.starts[i1]) - first, first=first)
+
+    def draw_ground(self) -> None:
+        """The ground plane (the last chunk, always drawn), where this batch has it."""
+        import moderngl
+
+        if self.ids[-1] >= GROUND_CHUNK:
+            first = int(self.starts[-2])
+            self.vao.render(moderngl.TRIANGLES, vertices=int(self.starts[-1]) - first, first=first)
+
+
+def _set_uniforms(prog, values: dict) -> None:
+    """Write the uniforms that ``prog`` uses (the compiler drops the ones it does not)."""
+    for name, v in values.items():
+        if name in prog:
+            prog[name].value = v

@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .environments import ENVIRONMENTS, Environment
-from .mesh import ALPHA, FOLIAGE, UP, MeshBuilder
+from .mesh import ALPHA, FOLIAGE, GROUND_CHUNK, UP, MeshBuilder
 from .route import Route
 from .textures import FACADE_LAYERS, LAYERS
 
 CHUNK_M = 20.0
+SOUND_WALL_TOP_V = 0.995  # texture v at the top of a sound wall: in its cap band (0.94-1)
 # kerbside furniture: length (along the kerb), width, height in metres; base colour
 FURNITURE = ("bin", "hydrant", "newsbox", "bench", "signpost", "planter")
 FURNITURE_SIZE_M = {
@@ -582,7 +583,7 @@ class World:
         # one large ground plane under everything, for the far field and the horizon
         lo = r.xy.min(0) - 800
         hi = r.xy.max(0) + 800
-        mb.parts.setdefault(10**9, []).append(
+        mb.parts.setdefault(GROUND_CHUNK, []).append(
             _plane(lo, hi, z=-0.05, layer="grass")
         )  # last chunk: drawn after the near ones
 
@@ -612,8 +613,9 @@ class World:
             layer,
             tint=o["tint"],
             u_off=u,
-            # a sound wall's cap band (the top of its texture) along the top of the wall
-            v_off=1.0 - o["h"] / LAYERS[layer][1] if layer == "sound_wall" else o["v"],
+            # a sound wall's cap band (the top of its texture) along the top of the wall, just
+            # under v = 1, where the texture wraps and a bilinear tap would reach its bottom row
+            v_off=SOUND_WALL_TOP_V - o["h"] / LAYERS[layer][1] if layer == "sound_wall" else o["v"],
             grime=grime,
             roof_layer="roof",
         )

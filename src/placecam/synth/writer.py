@@ -49,8 +49,11 @@ FORMAT_VERSION = 1
 # with a back and edges of their own, nothing standing through an overpass deck, piers up into
 # the deck, car parks laid on the ground with cars in bays, kerbside furniture wholly on the
 # sidewalk and clear of the street lights, sound-wall cap bands at the top, bilinear
-# mip-nearest texture filtering and a motion-blur tap per 2 pixels.
-WORLD_VERSION = 4
+# mip-nearest texture filtering and a motion-blur tap per 2 pixels; 5 = the sky drawn by the
+# scene pass (motion blur at a skyline mixes in sky, not black), one shader program per kind
+# of surface, the sky quantized to 8 bits like every surface, blur from 1 px streaks on,
+# sound-wall tops just under the texture's wrap.
+WORLD_VERSION = 5
 
 
 def build(
