@@ -269,11 +269,12 @@ def test_sound_walls_carry_their_cap_band_along_the_top():
         v, _, _ = mb.build()
         side = v[(v[:, 8] == LAYER_INDEX["sound_wall"]) & (np.abs(v[:, 5]) < 0.5)]
         top = side[np.isclose(side[:, 2], o["h"])]
-        # the top of the wall in the texture's cap band (its top 0.35 m of 6 m), just under
-        # v = 1, where the texture wraps round to its bottom row
+        # the top of the wall in the texture's cap band (its top 0.35 m of 6 m), and under
+        # v = 1 by more than half a texel of mip level 5 (32 of 1024 px), so that bilinear
+        # taps do not wrap round to the texture's bottom row
         v_top = np.mod(top[:, 7], 1.0)
         assert len(top) > 0 and np.allclose(v_top, SOUND_WALL_TOP_V, atol=1e-4)
-        assert 1.0 - 0.35 / 6.0 < SOUND_WALL_TOP_V < 1.0 - 1.0 / 256
+        assert 1.0 - 0.35 / 6.0 < SOUND_WALL_TOP_V < 1.0 - 0.5 / 32
 
 
 def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():

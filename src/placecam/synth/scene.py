@@ -19,7 +19,9 @@ from .route import Route
 from .textures import FACADE_LAYERS, LAYERS
 
 CHUNK_M = 20.0
-SOUND_WALL_TOP_V = 0.995  # texture v at the top of a sound wall: in its cap band (0.94-1)
+# texture v at the top of a sound wall: in its cap band (v 0.942-1), and far enough under the
+# wrap at v = 1 that bilinear taps stay off the texture's bottom row through mip level 5
+SOUND_WALL_TOP_V = 0.97
 # kerbside furniture: length (along the kerb), width, height in metres; base colour
 FURNITURE = ("bin", "hydrant", "newsbox", "bench", "signpost", "planter")
 FURNITURE_SIZE_M = {
@@ -613,8 +615,7 @@ class World:
             layer,
             tint=o["tint"],
             u_off=u,
-            # a sound wall's cap band (the top of its texture) along the top of the wall, just
-            # under v = 1, where the texture wraps and a bilinear tap would reach its bottom row
+            # a sound wall's cap band (the top of its texture) along the top of the wall
             v_off=SOUND_WALL_TOP_V - o["h"] / LAYERS[layer][1] if layer == "sound_wall" else o["v"],
             grime=grime,
             roof_layer="roof",

@@ -51,8 +51,9 @@ FORMAT_VERSION = 1
 # sidewalk and clear of the street lights, sound-wall cap bands at the top, bilinear
 # mip-nearest texture filtering and a motion-blur tap per 2 pixels; 5 = the sky drawn by the
 # scene pass (motion blur at a skyline mixes in sky, not black), one shader program per kind
-# of surface, the sky quantized to 8 bits like every surface, blur from 1 px streaks on,
-# sound-wall tops just under the texture's wrap.
+# of surface, the sky clamped to 1 and quantized to 8 bits like every surface (before the
+# exposure), blur from 1 px streaks on, sound-wall tops at v = 0.97, clear of the texture's
+# wrap.
 WORLD_VERSION = 5
 
 
