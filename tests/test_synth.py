@@ -11,6 +11,7 @@ import pytest
 
 from placecam.geometry import Pose, pose_errors
 from placecam.synth import SCENARIOS, build, generate
+from placecam.synth.mesh import GROUND_CHUNK
 from placecam.synth.rig import CAMERA_NAMES
 from placecam.synth.writer import WORLD_VERSION
 
@@ -325,7 +326,7 @@ def test_renderer_projects_a_point_where_the_pinhole_model_says():
         [[0, 0], [1, 0], [1, 1], [0, 1]],
         "marking",
     )
-    mb.parts[10**9] = [np.zeros((0, 14), np.float32)]
+    mb.parts[GROUND_CHUNK] = [np.zeros((0, 14), np.float32)]
     r.set_scene(mb.build(), mb.build(alpha=True), 1000.0, -1000.0)
     # camera at the origin looking along +x (right = -y, down = -z)
     R = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -357,6 +358,43 @@ def test_renderer_projects_a_point_where_the_pinhole_model_says():
     assert expected.sum() >= 25
     assert np.array_equal(img > 300, expected)
     assert u < K[2] and v < K[3]  # the point is to the left (+y) and above: not mirrored
+    # the sky is drawn where nothing else is, and only there: a grey sky leaves the square
+    grey = dict(cond, sky_zenith=(0.5, 0.5, 0.5), sky_horizon=(0.5, 0.5, 0.5), sun=(0, 0, -1))
+    r = Renderer(W, H, np.full((len(LAYERS), 8, 8, 4), 255, np.uint8))
+    r.set_scene(mb.build(), mb.build(alpha=True), 1000.0, -1000.0)
+    img2 = r.render(R, np.zeros(3), K, 0.0, grey, np.zeros(3), 0).astype(int)
+    r.release()
+    assert np.abs(img2[~expected] - 127.5).max() <= 1  # 0.5 of 255, in 8 bits
+    assert np.array_equal(img2[expected].sum(1), img[expected])  # the square, unchanged
+
+
+def test_meshes_are_split_by_kind_of_surface_chunk_by_chunk():
+    """Each kind of surface (stained, foliage) gets its own program: every triangle lands in
+    exactly one kind, in its own chunk, and the ground plane stays the last chunk."""
+    from placecam.synth.mesh import FOLIAGE, MeshBuilder
+    from placecam.synth.render import SurfaceKind, split_by_kind
+
+    mb = MeshBuilder(20.0, 0.0)
+    sq = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    uv = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    mb.quad(5.0, sq, uv, "asphalt", grime=0.4)  # chunk 0: stained
+    mb.quad(5.0, sq, uv, "paving")  # chunk 0: plain
+    mb.quad(45.0, sq, uv, "hedge", mat=FOLIAGE + 0.0007)  # chunk 2: opaque foliage
+    mb.quad(45.0, sq, uv, "paving")  # chunk 2: plain
+    mb.quad(45.0, sq, uv, "paving")
+    mb.parts[GROUND_CHUNK] = [mb.parts[2].pop()]  # the last plain quad as a ground plane
+    verts, ids, starts = mb.build()
+    assert list(ids) == [0, 2, GROUND_CHUNK] and list(starts) == [0, 12, 24, 30]
+    split = {k: (v, i, st) for k, v, i, st in split_by_kind(verts, ids, starts, alpha=False)}
+    plain, stained = SurfaceKind(False, False, False), SurfaceKind(False, True, False)
+    foliage = SurfaceKind(False, False, True)
+    assert list(split) == [plain, foliage, stained]  # drawing order; no empty kind
+    assert [list(st) for _, _, st in split.values()] == [[0, 6, 12, 18], [0, 0, 6, 6], [0, 6, 6, 6]]
+    assert all(list(i) == list(ids) for _, i, _ in split.values())
+    assert sum(len(v) for v, _, _ in split.values()) == len(verts) == 30
+    assert np.all(split[stained][0][:, 13] == np.float32(0.4))
+    assert np.all(np.floor(split[foliage][0][:, 12] + 1e-4) == FOLIAGE)
+    assert split_by_kind(np.zeros((0, 14), np.float32), ids[:0], starts[:1], alpha=True) == []
 
 
 def test_foliage_moves_with_the_wind_and_facades_stay_put():
@@ -379,7 +417,7 @@ def test_foliage_moves_with_the_wind_and_facades_stay_put():
         mat=FOLIAGE + ALPHA + 0.0005,
     )
     mb.wall(0.0, [8.0, -0.1], [8.0, -4.5], -2.0, 2.0, "facade_a")
-    mb.parts[10**9] = [np.zeros((0, 14), np.float32)]
+    mb.parts[GROUND_CHUNK] = [np.zeros((0, 14), np.float32)]
     r.set_scene(mb.build(), mb.build(alpha=True), 1000.0, -1000.0)
     R = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
     cond = dict(CONDITIONS["mapping"], read_noise=0.0, shot_noise=0.0)

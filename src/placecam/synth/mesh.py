@@ -16,7 +16,7 @@ ALPHA = 2.0
 UP = np.array([0.0, 0.0, 1.0])
 
 
-GROUND_CHUNK = 10**9  # chunk id of the ground plane under everything: drawn last, always
+GROUND_CHUNK = 10**9  # chunk id of the ground plane under everything: always drawn
 
 
 class MeshBuilder:
@@ -26,7 +26,7 @@ class MeshBuilder:
         self.chunk_m = chunk_m
         self.s_min = s_min
         self.parts: dict[int, list[np.ndarray]] = {}
-        self.alpha_parts: dict[int, list[np.ndarray]] = {}  # alpha-tested (drawn last)
+        self.alpha_parts: dict[int, list[np.ndarray]] = {}  # alpha-tested (drawn after the opaque)
 
     def chunk_of(self, s: float) -> int:
         return int((s - self.s_min) // self.chunk_m)

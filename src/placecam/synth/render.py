@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import PlacecamError
 from .mesh import GROUND_CHUNK
+from .textures import LAYER_INDEX
 
 _SCENE_VS = """
 #version 330
@@ -163,9 +164,9 @@ void main() {
         vec2 b = project(p + 0.5 * blur);
         if (length(b - a) > 40.0) b = a + normalize(b - a) * 40.0;
         col = vec3(0.0);
-        // bilinear taps at most 2 px apart, at most 4: a streak under 1 px gets one tap (no
-        // blur), one of 1-3 px two, and so on (world version 5; version 4 left streaks under
-        // 2 px unblurred)
+        // bilinear taps along the streak, about 2 px apart and at most 4: a streak of up to
+        // 1 px gets one tap (no blur), one of 1-3 px two, 3-5 px three, longer ones four
+        // (world version 5; version 4 left streaks under 2 px unblurred)
         int N = clamp(int(ceil(0.5 * length(b - a) + 0.5)), 1, 4);
         for (int i = 0; i < N; i++) {
             vec2 q = mix(a, b, (float(i) + 0.5) / float(N));
@@ -208,6 +209,9 @@ def create_context():
         ) from exc
 
 
+_ATTRIBUTES = ("in_pos", "in_nrm", "in_uv", "in_layer", "in_tint", "in_mat", "in_grime")
+
+
 class Renderer:
     """Renders the world through one pinhole camera model at a time."""
 
@@ -228,8 +232,6 @@ class Renderer:
         # the image time on llvmpipe, and its level blending is lost in sensor noise and blur
         self.tex.filter = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
         self.tex.anisotropy = 1.0
-        from .textures import LAYER_INDEX
-
         self.noise_layer = LAYER_INDEX["noise"]
         # one scene program per kind of surface, compiled when first needed: llvmpipe runs
         # both sides of a branch, so each program holds only what its surfaces use (the two
@@ -259,23 +261,18 @@ class Renderer:
         self.scene: list[_Batch] = []
 
     def _vao(self, vbo, prog):
-        return self.ctx.vertex_array(
-            prog,
-            [
-                (
-                    vbo,
-                    "3f 3f 2f 1f 3f 1f 1f",
-                    "in_pos",
-                    "in_nrm",
-                    "in_uv",
-                    "in_layer",
-                    "in_tint",
-                    "in_mat",
-                    "in_grime",
-                )
-            ],
-            skip_errors=True,  # a program without stains has no use for some attributes
-        )
+        """The vertex layout of ``World.mesh``; the attributes ``prog`` has no use for (the
+        material flags and the grime of a program without foliage or stains) are skipped."""
+        fmt, names = [], []
+        for f, name in zip(("3f", "3f", "2f", "1f", "3f", "1f", "1f"), _ATTRIBUTES):
+            if name in prog:
+                fmt.append(f)
+                names.append(name)
+            elif name in ("in_mat", "in_grime"):
+                fmt.append(f"{4 * int(f[0])}x")
+            else:
+                raise RuntimeError(f"the scene program has no attribute {name}")
+        return self.ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
 
     def _program(self, kind: SurfaceKind):
         if kind not in self.progs:
@@ -294,26 +291,16 @@ class Renderer:
             b.vao.release()
             b.vbo.release()
         self.scene = []
-        for is_alpha, (verts, ids, starts) in ((False, opaque), (True, alpha)):
-            if len(verts) == 0:
-                continue
-            tri = verts[0::3]
-            stained = tri[:, 13] > 0.0
-            foliage = np.floor(tri[:, 12] + 1e-4) % 2 > 0.5
-            for kind in SURFACE_KINDS:
-                if kind.alpha != is_alpha:
-                    continue
-                keep = np.repeat((stained == kind.stained) & (foliage == kind.foliage), 3)
-                if not keep.any():
-                    continue
-                kept_before = np.concatenate([[0], np.cumsum(keep)]).astype(np.int64)
-                vbo = self.ctx.buffer(np.ascontiguousarray(verts[keep], np.float32).tobytes())
+        for is_alpha, mesh in ((False, opaque), (True, alpha)):
+            for kind, verts, ids, starts in split_by_kind(*mesh, alpha=is_alpha):
+                vbo = self.ctx.buffer(np.ascontiguousarray(verts, np.float32).tobytes())
                 vao = self._vao(vbo, self._program(kind))
-                self.scene.append(_Batch(vao, vbo, ids, kept_before[starts], is_alpha))
+                self.scene.append(_Batch(vao, vbo, ids, starts, is_alpha))
         self.chunk_m, self.s_min = chunk_m, s_min
 
     def set_dynamic(self, vertices: np.ndarray | None) -> None:
-        """Moving objects of the current frame (drawn after the static opaque scene)."""
+        """Moving objects of the current frame (drawn after the opaque chunks, before the
+        ground plane)."""
         if vertices is None or len(vertices) == 0:
             self.n_dyn = 0
             return
@@ -365,9 +352,8 @@ class Renderer:
             # no wind unless the conditions say so
             **{n: float(cond.get(n, 0.0)) for n in ("sway", "sway_phase")},
         }
-        R_cols = np.asarray(R, np.float32).T.tobytes()  # GLSL is column-major
+        scene_values["R"] = np.asarray(R, np.float32).T.tobytes()  # GLSL is column-major
         for p in self.progs.values():
-            p["R"].write(R_cols)
             _set_uniforms(p, scene_values)
         self.fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
@@ -393,11 +379,10 @@ class Renderer:
                 b.draw_chunks(k0, k1)
                 b.draw_ground()
         # the sky, at the far plane: shaded only where no surface was drawn
-        Rt_cols = np.asarray(R, np.float32).tobytes()  # column-major of R^T is R's rows
-        self.sky["Rt"].write(Rt_cols)
         _set_uniforms(
             self.sky,
             {
+                "Rt": np.asarray(R, np.float32).tobytes(),  # column-major of R^T is R's rows
                 "K": K,
                 "size": size,
                 "sun": scene_values["sun"],
@@ -473,21 +458,52 @@ class _Batch:
 
         i0 = int(np.searchsorted(self.ids, k0))
         i1 = int(np.searchsorted(self.ids, min(k1, GROUND_CHUNK - 1), side="right"))
-        if i1 > i0:
-            first = int(self.starts[i0])
-            self.vao.render(moderngl.TRIANGLES, vertices=int(self.starts[i1]) - first, first=first)
+        first, end = int(self.starts[i0]), int(self.starts[i1])
+        if end > first:
+            self.vao.render(moderngl.TRIANGLES, vertices=end - first, first=first)
 
     def draw_ground(self) -> None:
         """The ground plane (the last chunk, always drawn), where this batch has it."""
         import moderngl
 
-        if self.ids[-1] >= GROUND_CHUNK:
-            first = int(self.starts[-2])
-            self.vao.render(moderngl.TRIANGLES, vertices=int(self.starts[-1]) - first, first=first)
+        first, end = int(self.starts[-2]), int(self.starts[-1])
+        if self.ids[-1] >= GROUND_CHUNK and end > first:
+            self.vao.render(moderngl.TRIANGLES, vertices=end - first, first=first)
+
+
+def split_by_kind(verts: np.ndarray, ids: np.ndarray, starts: np.ndarray, alpha: bool):
+    """A chunked mesh (``World.mesh``'s vertices, chunk ids, chunk starts) split by kind of
+    surface: [(SurfaceKind, vertices, chunk ids, chunk starts)], in drawing order, each with
+    the same chunk ids (a chunk may be empty in one kind) and kinds without a triangle left out.
+    A triangle's kind is that of its first vertex (a quad's vertices share their material).
+    """
+    if len(verts) == 0:
+        return []
+    tri = verts[0::3]
+    stained = tri[:, 13] > 0.0
+    foliage = np.floor(tri[:, 12] + 1e-4) % 2 > 0.5
+    out = []
+    for kind in SURFACE_KINDS:
+        if kind.alpha != alpha:
+            continue
+        keep = np.repeat((stained == kind.stained) & (foliage == kind.foliage), 3)
+        if keep.any():
+            kept_before = np.concatenate([[0], np.cumsum(keep)]).astype(np.int64)
+            out.append((kind, verts[keep], ids, kept_before[starts]))
+    return out
 
 
 def _set_uniforms(prog, values: dict) -> None:
-    """Write the uniforms that ``prog`` uses (the compiler drops the ones it does not)."""
+    """Write the uniforms that ``prog`` uses (the compiler drops the ones it does not); bytes
+    are written raw (matrices). Every uniform the program declares must be in ``values``."""
+    import moderngl
+
+    for name in prog:
+        if isinstance(prog[name], moderngl.Uniform) and name not in values:
+            raise RuntimeError(f"no value for the shader uniform {name}")
     for name, v in values.items():
         if name in prog:
-            prog[name].value = v
+            if isinstance(v, bytes):
+                prog[name].write(v)
+            else:
+                prog[name].value = v
