@@ -619,6 +619,27 @@ def test_a_renderer_process_that_dies_is_replaced_and_its_frames_rendered_again(
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 
 
+def test_a_failed_image_write_is_raised_by_the_block_that_wrote_it(tmp_path):
+    """JPEG writes run on a thread of their own; an error there is not lost."""
+    from placecam.synth.render_frames import FrameRenderer, RenderSetup
+    from placecam.synth.rig import make_rig
+    from placecam.synth.writer import EPOCH
+
+    _, world, plans = build("tiny", seed=5, length_m=10)
+    fr = FrameRenderer(RenderSetup(world, make_rig(5, 64, 48), plans, EPOCH, 5, 64, 48))
+    root = tmp_path / "records_data"
+    for c in CAMERA_NAMES[:-1]:
+        (root / c).mkdir(parents=True)
+    (root / CAMERA_NAMES[-1]).write_text("a file where a folder should be")
+    try:
+        with pytest.raises(OSError):
+            fr.render_frames("query", [0, 1], root)
+        assert fr.render_frames("query", [], root) == 0  # the renderer is still usable
+    finally:
+        fr.release()
+    assert (root / CAMERA_NAMES[0] / "000001.jpg").exists()  # the other cameras' images are
+
+
 def test_cli_synth_writes_a_dataset(tmp_path):
     from typer.testing import CliRunner
 

@@ -16,7 +16,8 @@ from __future__ import annotations
 import io
 import logging
 import os
-from concurrent.futures import FIRST_COMPLETED, wait
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,7 @@ from .traverses import TRAVERSE_INDEX, TraversePlan, vehicles_at
 log = logging.getLogger(__name__)
 
 FRAMES_PER_TASK = 8  # consecutive frames per task: a worker's parked-car cache stays warm
+JPEG_QUEUE = 4  # rendered images that may wait for the JPEG thread (~1 MB each at 640x480)
 
 
 def image_name(camera: str, i: int) -> str:
@@ -72,6 +74,7 @@ class FrameRenderer:
         self.epoch: str | None = None
         self.parked: dict = {}
         self.sensor: dict[str, tuple[np.ndarray, dict[str, float]]] = {}
+        self.jpeg: ThreadPoolExecutor | None = None
 
     def _use_epoch(self, epoch: str) -> None:
         if epoch != self.epoch:
@@ -112,13 +115,29 @@ class FrameRenderer:
             yield c, img
 
     def render_frames(self, name: str, frames: list[int], root: Path) -> int:
-        """Render and write the four images of each frame in ``frames``; returns the count."""
-        for i in frames:
-            for c, img in self.frame_images(name, i):
-                save_jpeg(img, root / image_name(c, i))
+        """Render and write the four images of each frame in ``frames``; returns the count.
+
+        The JPEG encoding and writing run on a thread of their own (the encoder releases the
+        GIL), overlapping the next image's rendering; at most ``JPEG_QUEUE`` images wait.
+        """
+        if self.jpeg is None:
+            self.jpeg = ThreadPoolExecutor(1, thread_name_prefix="placecam-jpeg")
+        pending: deque = deque()
+        try:
+            for i in frames:
+                for c, img in self.frame_images(name, i):
+                    pending.append(self.jpeg.submit(save_jpeg, img, root / image_name(c, i)))
+                    if len(pending) > JPEG_QUEUE:
+                        pending.popleft().result()  # re-raises a failed write
+        finally:
+            while pending:  # every image of the block written (or its error raised)
+                pending.popleft().result()
         return len(frames)
 
     def release(self) -> None:
+        if self.jpeg is not None:
+            self.jpeg.shutdown(wait=True)
+            self.jpeg = None
         self.renderer.release()
 
 
