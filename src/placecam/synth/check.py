@@ -71,11 +71,16 @@ def crop_traverse(traverse, keep: list[int], cameras, dest: Path) -> Path:
     return dest
 
 
+def _bounds(s_range) -> tuple[float, float]:
+    """(lo, hi) route metres of ``s_range``; None: the whole route."""
+    return (-np.inf, np.inf) if s_range is None else (float(s_range[0]), float(s_range[1]))
+
+
 def stretch_frames(mapping_s, query_s, s_range, query_step: int = 1, margin_m: float = 30.0):
     """(mapping frame indices, query frame indices) of a stretch: the mapping frames within
     ``margin_m`` of ``s_range`` (centreline metres; None: the whole route) and every
     ``query_step``-th query frame inside it; what :func:`run_stages` crops and localizes."""
-    lo, hi = (-np.inf, np.inf) if s_range is None else (float(s_range[0]), float(s_range[1]))
+    lo, hi = _bounds(s_range)
     m_idx = [k for k in range(len(mapping_s)) if lo - margin_m <= mapping_s[k] <= hi + margin_m]
     q_idx = [k for k in range(len(query_s)) if lo <= query_s[k] <= hi][:: max(1, int(query_step))]
     return m_idx, q_idx
@@ -112,8 +117,8 @@ def run_stages(
     ms = _route_s(out_dir, scene, "mapping", len(mtrav.frames))
     qs = _route_s(out_dir, scene, query, len(qtrav.frames))
     m_idx, q_idx = stretch_frames(ms, qs, s_range, query_step, margin_m)
-    lo, hi = (-np.inf, np.inf) if s_range is None else (float(s_range[0]), float(s_range[1]))
     if not m_idx or not q_idx:
+        lo, hi = _bounds(s_range)
         raise InputError(f"no mapping or {query} frame in s = {lo}..{hi} m", out_dir)
 
     key = json.dumps(
