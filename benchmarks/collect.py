@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ORDER = ["demo", "selection", "render", "calibration", "localize", "paper"]
+ORDER = ["demo", "selection", "render", "render_passes", "calibration", "localize", "paper"]
 
 
 def main() -> None:
