@@ -34,7 +34,8 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
-def _setup(world, plans, w, h):
+def render_setup(world, plans, w, h):
+    """What a renderer of the benchmark's route at w x h needs (seed 0, true rig)."""
     from placecam.synth.render_frames import RenderSetup
     from placecam.synth.rig import make_rig
     from placecam.synth.writer import EPOCH
@@ -42,28 +43,33 @@ def _setup(world, plans, w, h):
     return RenderSetup(world, make_rig(0, w, h), plans, EPOCH, 0, w, h)
 
 
-def _renderer_only(world, plans, w, h):
-    """(images, images/s, GL renderer) of one in-process renderer, no JPEG, no writing."""
-    from placecam.synth.render_frames import FrameRenderer
-
-    fr = FrameRenderer(_setup(world, plans, w, h))
-    name = fr.renderer.ctx.info.get("GL_RENDERER", "?")
-    next(fr.frame_images("query", 0))  # loads the mesh outside the timing
+def time_query_frames(fr, plans) -> tuple[int, float]:
+    """(images, seconds) of FrameRenderer ``fr`` rendering every query frame, no JPEG."""
     n = 0
     t0 = time.perf_counter()
     for i in range(len(plans["query"].s)):
         for _ in fr.frame_images("query", i):
             n += 1
-    ips = n / (time.perf_counter() - t0)
+    return n, time.perf_counter() - t0
+
+
+def _renderer_only(world, plans, w, h):
+    """(images, images/s, GL renderer) of one in-process renderer, no JPEG, no writing."""
+    from placecam.synth.render_frames import FrameRenderer
+
+    fr = FrameRenderer(render_setup(world, plans, w, h))
+    name = fr.renderer.ctx.info.get("GL_RENDERER", "?")
+    next(fr.frame_images("query", 0))  # loads the mesh outside the timing
+    n, dt = time_query_frames(fr, plans)
     fr.release()
-    return n, ips, name
+    return n, n / dt, name
 
 
 def _steady(world, plans, w, h, workers, tmp):
     """(set-up s, images, images/s) of FramePool after its workers are up."""
     from placecam.synth.render_frames import FRAMES_PER_TASK, FramePool
 
-    setup = _setup(world, plans, w, h)
+    setup = render_setup(world, plans, w, h)
     frames = list(range(len(plans["query"].s)))
     # a block per worker (blocks go to whichever worker is free): all renderers started and
     # their mesh loaded before the timing

@@ -40,8 +40,7 @@ class _Timed:
         self.vao.release()
 
 
-def _kind_label(batch, kinds: dict) -> str:
-    kind = next(k for k, p in kinds.items() if p is batch.vao.program)
+def _kind_label(kind) -> str:
     parts = ["alpha-tested" if kind.alpha else "opaque"]
     parts.append("stained" if kind.stained else "unstained")
     if kind.foliage:
@@ -59,31 +58,25 @@ def main() -> None:
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
 
+    from bench_render import render_setup, time_query_frames
     from placecam.synth import build
-    from placecam.synth.render_frames import FrameRenderer, RenderSetup
-    from placecam.synth.rig import make_rig
-    from placecam.synth.writer import EPOCH
+    from placecam.synth.render_frames import FrameRenderer
 
     _, world, plans = build(args.scenario, 0, float(args.frames) + 1.0)
-    fr = FrameRenderer(RenderSetup(world, make_rig(0, w, h), plans, EPOCH, 0, w, h))
+    fr = FrameRenderer(render_setup(world, plans, w, h))
     r = fr.renderer
-    frames = range(len(plans["query"].s))
     next(fr.frame_images("query", 0))  # mesh loaded, programs compiled
 
     def image_ms() -> float:
-        t0, n = time.perf_counter(), 0
-        for i in frames:
-            for _ in fr.frame_images("query", i):
-                n += 1
-        return 1000 * (time.perf_counter() - t0) / n
+        n, dt = time_query_frames(fr, plans)
+        return 1000 * dt / n
 
     plain_ms = image_ms()
     totals: dict[str, float] = {}
     samples: dict[str, int] = {}
     q = r.ctx.query(samples=True)
-    kinds = {k: p for k, p in r.progs.items()}
     for b in r.scene:
-        b.vao = _Timed(b.vao, _kind_label(b, kinds), r.ctx, totals, samples, q)
+        b.vao = _Timed(b.vao, _kind_label(b.kind), r.ctx, totals, samples, q)
     r.dyn_vao = _Timed(r.dyn_vao, "scene: moving vehicles", r.ctx, totals, samples, q)
     r.sky_vao = _Timed(r.sky_vao, "sky (where nothing was drawn)", r.ctx, totals, samples, q)
     r.post_vao = _Timed(
@@ -98,7 +91,7 @@ def main() -> None:
         return out
 
     r.out.read = timed_read
-    n = sum(4 for _ in frames)
+    n = 4 * len(plans["query"].s)
     timed_ms = image_ms()
     fr.release()
 

@@ -634,10 +634,14 @@ def test_a_failed_image_write_is_raised_by_the_block_that_wrote_it(tmp_path):
     try:
         with pytest.raises(OSError):
             fr.render_frames("query", [0, 1], root)
-        assert fr.render_frames("query", [], root) == 0  # the renderer is still usable
+        good = tmp_path / "good"
+        for c in CAMERA_NAMES:
+            (good / c).mkdir(parents=True)
+        assert fr.render_frames("query", [2], good) == 1  # the renderer is still usable
     finally:
         fr.release()
     assert (root / CAMERA_NAMES[0] / "000001.jpg").exists()  # the other cameras' images are
+    assert len(list(good.rglob("*.jpg"))) == 4
 
 
 def test_cli_synth_writes_a_dataset(tmp_path):

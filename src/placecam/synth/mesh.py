@@ -11,9 +11,15 @@ import numpy as np
 from .textures import LAYER_INDEX, LAYERS
 
 VERTEX_FLOATS = 14
+MAT_COL, GRIME_COL = 12, 13  # the columns of the material flags and the grime amplitude
 FOLIAGE = 1.0
 ALPHA = 2.0
 UP = np.array([0.0, 0.0, 1.0])
+
+
+def is_foliage(mat: np.ndarray) -> np.ndarray:
+    """Whether material values (flags + autumn shade / 1000) carry the foliage flag."""
+    return np.floor(np.asarray(mat) + 1e-4) % 2 > 0.5
 
 
 GROUND_CHUNK = 10**9  # chunk id of the ground plane under everything: always drawn
@@ -56,8 +62,8 @@ class MeshBuilder:
         v[:, 6:8] = uv[idx]
         v[:, 8] = LAYER_INDEX[layer]
         v[:, 9:12] = tint
-        v[:, 12] = mat
-        v[:, 13] = grime
+        v[:, MAT_COL] = mat
+        v[:, GRIME_COL] = grime
         target = self.alpha_parts if mat >= ALPHA else self.parts
         target.setdefault(self.chunk_of(s), []).append(v)
 

@@ -10,7 +10,7 @@ For speed on a software rasterizer (Mesa's llvmpipe), which runs both sides of a
 branches, each kind of surface has its own program (with or without the stain lookups, the
 foliage colouring, ``discard``), the surfaces go near to far (the ground plane last) so that
 early depth rejection spares their shading, and the sky is shaded only where the depth test
-leaves it room (version 5: 42.5 -> 36-37 ms per 640x480 image on one thread). The projection
+leaves it room (docs/synth.md has the measurements). The projection
 is the pinhole model of the camera itself, with COLMAP's pixel convention (the centre of
 the top-left pixel is at (0.5, 0.5)), so the images agree with the intrinsics to the pixel.
 """
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import PlacecamError
-from .mesh import GROUND_CHUNK
+from .mesh import GRIME_COL, GROUND_CHUNK, MAT_COL, is_foliage
 from .textures import LAYER_INDEX
 
 _SCENE_VS = """
@@ -209,6 +209,31 @@ def create_context():
         ) from exc
 
 
+class _Program:
+    """A compiled shader program and its active uniforms (looked up once)."""
+
+    def __init__(self, ctx, vertex_shader: str, fragment_shader: str):
+        import moderngl
+
+        self.prog = ctx.program(vertex_shader=vertex_shader, fragment_shader=fragment_shader)
+        members = {name: self.prog[name] for name in self.prog}
+        self.uniforms = {n: m for n, m in members.items() if isinstance(m, moderngl.Uniform)}
+        self.attributes = {n for n, m in members.items() if isinstance(m, moderngl.Attribute)}
+
+    def set(self, values: dict) -> None:
+        """Write every uniform the program uses (the compiler drops the ones it does not)
+        from ``values``, which must hold them all; bytes are written raw (matrices)."""
+        missing = self.uniforms.keys() - values.keys()
+        if missing:
+            raise RuntimeError(f"no value for the shader uniforms {sorted(missing)}")
+        for name, u in self.uniforms.items():
+            v = values[name]
+            if isinstance(v, bytes):
+                u.write(v)
+            else:
+                u.value = v
+
+
 _ATTRIBUTES = ("in_pos", "in_nrm", "in_uv", "in_layer", "in_tint", "in_mat", "in_grime")
 
 
@@ -237,13 +262,13 @@ class Renderer:
         # both sides of a branch, so each program holds only what its surfaces use (the two
         # stain lookups, the foliage colouring and sway, ``discard``, which would stop early
         # depth rejection)
-        self.progs: dict[SurfaceKind, object] = {}
+        self.progs: dict[SurfaceKind, _Program] = {}
         tri = np.array([-1, -1, 3, -1, -1, 3], np.float32)
         tri_vbo = ctx.buffer(tri.tobytes())
-        self.sky = ctx.program(vertex_shader=_SKY_VS, fragment_shader=_SKY_FS)
-        self.sky_vao = ctx.vertex_array(self.sky, [(tri_vbo, "2f", "in_pos")])
-        self.post = ctx.program(vertex_shader=_POST_VS, fragment_shader=_POST_FS)
-        self.post_vao = ctx.vertex_array(self.post, [(tri_vbo, "2f", "in_pos")])
+        self.sky = _Program(ctx, _SKY_VS, _SKY_FS)
+        self.sky_vao = ctx.vertex_array(self.sky.prog, [(tri_vbo, "2f", "in_pos")])
+        self.post = _Program(ctx, _POST_VS, _POST_FS)
+        self.post_vao = ctx.vertex_array(self.post.prog, [(tri_vbo, "2f", "in_pos")])
         self.color = ctx.texture((self.width, self.height), 4)
         self.color.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self.color.repeat_x = self.color.repeat_y = False
@@ -260,25 +285,23 @@ class Renderer:
         self.n_dyn = 0
         self.scene: list[_Batch] = []
 
-    def _vao(self, vbo, prog):
+    def _vao(self, vbo, prog: _Program):
         """The vertex layout of ``World.mesh``; the attributes ``prog`` has no use for (the
         material flags and the grime of a program without foliage or stains) are skipped."""
         fmt, names = [], []
         for f, name in zip(("3f", "3f", "2f", "1f", "3f", "1f", "1f"), _ATTRIBUTES):
-            if name in prog:
+            if name in prog.attributes:
                 fmt.append(f)
                 names.append(name)
             elif name in ("in_mat", "in_grime"):
                 fmt.append(f"{4 * int(f[0])}x")
             else:
                 raise RuntimeError(f"the scene program has no attribute {name}")
-        return self.ctx.vertex_array(prog, [(vbo, " ".join(fmt), *names)])
+        return self.ctx.vertex_array(prog.prog, [(vbo, " ".join(fmt), *names)])
 
-    def _program(self, kind: SurfaceKind):
+    def _program(self, kind: SurfaceKind) -> _Program:
         if kind not in self.progs:
-            self.progs[kind] = self.ctx.program(
-                vertex_shader=_SCENE_VS, fragment_shader=_scene_fs(kind)
-            )
+            self.progs[kind] = _Program(self.ctx, _SCENE_VS, _scene_fs(kind))
         return self.progs[kind]
 
     def set_scene(self, opaque, alpha, chunk_m: float, s_min: float) -> None:
@@ -295,7 +318,7 @@ class Renderer:
             for kind, verts, ids, starts in split_by_kind(*mesh, alpha=is_alpha):
                 vbo = self.ctx.buffer(np.ascontiguousarray(verts, np.float32).tobytes())
                 vao = self._vao(vbo, self._program(kind))
-                self.scene.append(_Batch(vao, vbo, ids, starts, is_alpha))
+                self.scene.append(_Batch(vao, vbo, ids, starts, kind))
         self.chunk_m, self.s_min = chunk_m, s_min
 
     def set_dynamic(self, vertices: np.ndarray | None) -> None:
@@ -304,7 +327,7 @@ class Renderer:
         if vertices is None or len(vertices) == 0:
             self.n_dyn = 0
             return
-        if np.any(vertices[:, 13] > 0.0):
+        if np.any(vertices[:, GRIME_COL] > 0.0):
             raise ValueError("moving objects are drawn without stains: give them grime 0")
         data = np.ascontiguousarray(vertices, np.float32).tobytes()
         if len(data) > self.dyn_vbo.size:
@@ -354,7 +377,7 @@ class Renderer:
         }
         scene_values["R"] = np.asarray(R, np.float32).T.tobytes()  # GLSL is column-major
         for p in self.progs.values():
-            _set_uniforms(p, scene_values)
+            p.set(scene_values)
         self.fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
@@ -367,20 +390,19 @@ class Renderer:
         # the opaque chunks, the moving vehicles, the ground plane under everything, then
         # the alpha-tested (foliage, fences)
         for b in self.scene:
-            if not b.alpha:
+            if not b.kind.alpha:
                 b.draw_chunks(k0, k1)
         if self.n_dyn:
             self.dyn_vao.render(moderngl.TRIANGLES, vertices=self.n_dyn)
         for b in self.scene:
-            if not b.alpha:
+            if not b.kind.alpha:
                 b.draw_ground()
         for b in self.scene:
-            if b.alpha:
+            if b.kind.alpha:
                 b.draw_chunks(k0, k1)
                 b.draw_ground()
         # the sky, at the far plane: shaded only where no surface was drawn
-        _set_uniforms(
-            self.sky,
+        self.sky.set(
             {
                 "Rt": np.asarray(R, np.float32).tobytes(),  # column-major of R^T is R's rows
                 "K": K,
@@ -400,8 +422,7 @@ class Renderer:
         self.depth.use(2)
         self.noise_tex.use(3)
         off = np.random.default_rng(int(seed) & 0xFFFFFFFF).integers(0, 1024, 2)
-        _set_uniforms(
-            self.post,
+        self.post.set(
             {
                 "color": 1,
                 "depth": 2,
@@ -450,7 +471,7 @@ class _Batch:
     vbo: object
     ids: np.ndarray  # chunk ids, ascending; the ground plane's is >= GROUND_CHUNK
     starts: np.ndarray  # first vertex of each chunk, and the end
-    alpha: bool
+    kind: SurfaceKind
 
     def draw_chunks(self, k0: int, k1: int) -> None:
         """The chunks k0..k1 of the route."""
@@ -480,8 +501,8 @@ def split_by_kind(verts: np.ndarray, ids: np.ndarray, starts: np.ndarray, alpha:
     if len(verts) == 0:
         return []
     tri = verts[0::3]
-    stained = tri[:, 13] > 0.0
-    foliage = np.floor(tri[:, 12] + 1e-4) % 2 > 0.5
+    stained = tri[:, GRIME_COL] > 0.0
+    foliage = is_foliage(tri[:, MAT_COL])
     out = []
     for kind in SURFACE_KINDS:
         if kind.alpha != alpha:
@@ -491,19 +512,3 @@ def split_by_kind(verts: np.ndarray, ids: np.ndarray, starts: np.ndarray, alpha:
             kept_before = np.concatenate([[0], np.cumsum(keep)]).astype(np.int64)
             out.append((kind, verts[keep], ids, kept_before[starts]))
     return out
-
-
-def _set_uniforms(prog, values: dict) -> None:
-    """Write the uniforms that ``prog`` uses (the compiler drops the ones it does not); bytes
-    are written raw (matrices). Every uniform the program declares must be in ``values``."""
-    import moderngl
-
-    for name in prog:
-        if isinstance(prog[name], moderngl.Uniform) and name not in values:
-            raise RuntimeError(f"no value for the shader uniform {name}")
-    for name, v in values.items():
-        if name in prog:
-            if isinstance(v, bytes):
-                prog[name].write(v)
-            else:
-                prog[name].value = v
