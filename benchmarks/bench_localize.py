@@ -71,14 +71,17 @@ def _corr_sets(maps, query, map_h5, query_h5, cams, n_frames):
     import h5py
 
     from placecam import features, localize
-    from placecam.kapture_io import read_traverse
+    from placecam.data.kapture_io import read_traverse
+    from placecam.localization.frame import correspondences
+    from placecam.localization.maps import load_maps
+    from placecam.utils.conf import merge_conf
 
     st = json.loads((maps / "stats.json").read_text())
     tr = read_traverse(st["mapping_dir"])
     name_cam = {n: c for f in tr.frames for c, n in f.images.items()}
-    cmaps = localize.load_maps(maps, cams, name_cam.get, map_h5)
+    cmaps = load_maps(maps, cams, name_cam.get, map_h5)
     q = read_traverse(query)
-    conf = localize._merge(None)
+    conf = merge_conf(localize.default_conf, None)
     out = []
     with h5py.File(query_h5, "r") as f:
         for fr in q.frames[:n_frames]:
@@ -92,15 +95,15 @@ def _corr_sets(maps, query, map_h5, query_h5, cams, n_frames):
                     ft = features.read_features(f, fr.images[c])
                 except Exception:
                     continue
-                p2, p3, _ = localize.correspondences(ft, cmaps[c], fr.gnss, conf)
+                p2, p3, _ = correspondences(ft, cmaps[c], fr.gnss, conf)
                 per[c] = (p2, p3)
             out.append((fr, per))
     return q, out
 
 
 def bench_pnp(q, sets, cams):
-    from placecam import pnp
-    from placecam.geometry import pose_errors
+    from placecam.localization import pnp
+    from placecam.utils.geometry import pose_errors
 
     rows = []
     for est_name in ["pycolmap", "poselib"]:
@@ -140,7 +143,7 @@ def bench_pnp(q, sets, cams):
 
 def _selection_for(query_dir: Path, cams: list[str], path: Path) -> Path:
     """Places every 10 m along the query's GNSS track, cycling through the cameras."""
-    from placecam.kapture_io import read_traverse
+    from placecam.data.kapture_io import read_traverse
 
     q = read_traverse(query_dir)
     g = q.gnss_positions()
@@ -174,8 +177,8 @@ def main() -> None:
     import pycolmap
 
     from placecam import features, localize, mapping
+    from placecam.data.kapture_io import read_traverse
     from placecam.features import quiet_colmap
-    from placecam.kapture_io import read_traverse
 
     quiet_colmap()
     work = args.work or Path(tempfile.mkdtemp(prefix="placecam_bench_"))
@@ -186,9 +189,9 @@ def main() -> None:
     fig: dict[str, object] = {}
 
     # maps (features in parallel: not what is measured here)
-    map_h5 = features.main(mdir, exp / "features" / "mapping.h5", workers=2, progress=False)
-    query_h5 = features.main(qdir, exp / "features" / "query.h5", workers=2, progress=False)
-    st = mapping.main(mdir, map_h5, exp / "maps")
+    map_h5 = features.extract_traverse(mdir, exp / "features" / "mapping.h5", workers=2, progress=False)
+    query_h5 = features.extract_traverse(qdir, exp / "features" / "query.h5", workers=2, progress=False)
+    st = mapping.build_maps(mdir, map_h5, exp / "maps")
     q = read_traverse(qdir)
     cams = q.camera_names
     w, h = q.cameras[cams[0]].width, q.cameras[cams[0]].height
@@ -212,8 +215,9 @@ def main() -> None:
                 p.unlink()
         r0 = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
         t0 = time.perf_counter()
-        localize.main(exp / "maps", mdir, qdir, None, map_h5, out, progress=False,
-                      timestamps=ts or frames, write_kapture=False, **kw)
+        localize.localize_traverse(maps_dir=exp / "maps", mapping_dir=mdir, query_dir=qdir,
+                                   mapping_features=map_h5, out=out, progress=False,
+                                   timestamps=ts or frames, write_kapture=False, **kw)
         wall = time.perf_counter() - t0
         r1 = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
         cpu[tag] = sum((b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime)
@@ -279,10 +283,10 @@ def main() -> None:
     mh5.unlink(missing_ok=True)  # time the work, not the cache (the images are kept)
     shutil.rmtree(work / f"maps_{args.map_images}", ignore_errors=True)
     t0 = time.perf_counter()
-    mh5 = features.main(mroot, mh5, workers=1, progress=False)
+    mh5 = features.extract_traverse(mroot, mh5, workers=1, progress=False)
     fig["map_features_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    mst = mapping.main(mroot, mh5, work / f"maps_{args.map_images}")
+    mst = mapping.build_maps(mroot, mh5, work / f"maps_{args.map_images}")
     fig["map_triangulation_s"] = time.perf_counter() - t0
     fig["map_stats"] = mst["maps"]["SL"]
 

@@ -17,10 +17,10 @@ import numpy as np
 import pandas as pd
 
 from common import peak_rss_mib, write_result
-from placecam.cost import CostConfig, expected_cost_exact, expected_cost_mc
 from placecam.evaluate import evaluate
-from placecam.places import PlaceConfig
-from placecam.selection import SelectionConfig, build_selection
+from placecam.selection.cost import CostConfig, expected_cost_exact, expected_cost_mc
+from placecam.selection.places import PlaceConfig
+from placecam.selection.table import SelectionConfig, build_selection
 
 CAMS = ["FL", "FR", "SL", "SR"]
 

@@ -6,7 +6,7 @@ project's own stages (SIFT, maps, localization) on a generated route; no camera 
         [--results-md benchmarks/results/calibration.md]
 
 Generates the `paper` scenario scaled to ``--length-m`` (mapping and query traverses only;
-resumes if present), then runs :func:`placecam.synth.check.evaluate_stretch` once per log
+resumes if present), then runs :func:`placecam.calibration.evaluate_stretch` once per log
 (each log's query frames, every ``--query-step``-th, against a map of the mapping frames
 within 30 m of the log) and writes recall at (0.25 m, 2 deg), median translation error and
 median inliers per environment and camera, beside the paper's static camera.
@@ -28,9 +28,9 @@ from pathlib import Path
 import pandas as pd
 
 from common import RESULTS, machine
+from placecam.calibration import evaluate_stretch, figures, stretch_frames
 from placecam.report.paper import paper_static_recall
 from placecam.synth import generate
-from placecam.synth.check import evaluate_stretch, figures, stretch_frames
 from placecam.synth.writer import build
 
 MARGIN_M = 30.0  # the map of a stretch: the mapping frames this far beyond it

@@ -17,15 +17,15 @@ import numpy as np
 
 from placecam.api import evaluate_results
 from placecam.config import preset
+from placecam.data.results import read_results
 from placecam.evaluate import camera_recall, failures_markdown, summary_markdown
-from placecam.pipeline import run_experiment
+from placecam.experiment import run_experiment
 from placecam.report.paper import (
     failures_side_by_side,
     paper_static_recall,
     table1_side_by_side,
     table2_side_by_side,
 )
-from placecam.results import read_results
 
 ROOT = Path(__file__).resolve().parents[1]
 

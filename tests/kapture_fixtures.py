@@ -18,9 +18,9 @@ import numpy as np
 from PIL import Image
 from scipy.ndimage import map_coordinates, zoom
 
-from placecam.dataset import Camera, Frame, Traverse
-from placecam.geometry import Pose, rotation_about_z
-from placecam.kapture_io import write_traverse
+from placecam.data.dataset import Camera, Frame, Traverse
+from placecam.data.kapture_io import write_traverse
+from placecam.utils.geometry import Pose, rotation_about_z
 
 TEXEL_M = 0.04  # metres per texel
 
@@ -251,9 +251,9 @@ def case(tmp_path_factory, kind: str = "rig") -> dict:
         bad = {}
     else:
         raise ValueError(kind)
-    map_h5 = features.main(m, root / "features" / "mapping.h5", progress=False)
-    query_h5 = features.main(q, root / "features" / "query.h5", progress=False)
-    mapping.main(m, map_h5, root / "maps")
+    map_h5 = features.extract_traverse(m, root / "features" / "mapping.h5", progress=False)
+    query_h5 = features.extract_traverse(q, root / "features" / "query.h5", progress=False)
+    mapping.build_maps(m, map_h5, root / "maps")
     out = {"root": root, "mapping": m, "query": q, "map_h5": map_h5, "query_h5": query_h5,
            "maps": root / "maps", "bad": bad, "cameras": cams}
     _CASES[kind] = out

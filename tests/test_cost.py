@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from placecam.cost import CostConfig, cost_fn, expected_cost, expected_cost_exact, expected_cost_mc
+from placecam.errors import InputError
+from placecam.selection.cost import (
+    CostConfig,
+    cost_fn,
+    expected_cost,
+    expected_cost_exact,
+    expected_cost_mc,
+)
 
 
 def test_cost_function_is_capped_monomial():
@@ -79,13 +86,13 @@ def test_expected_cost_dispatches_on_method():
     s = np.array([[1.0]])
     assert expected_cost(s, CostConfig(method="exact"))[0] == pytest.approx(1.01)
     assert expected_cost(s, CostConfig(method="mc", n_samples=50_000))[0] == pytest.approx(1.01, abs=0.01)
-    with pytest.raises(ValueError):
-        expected_cost(s, CostConfig(method="bogus"))
+    with pytest.raises(InputError, match=r"^selection.cost.method: must be one of mc, exact, got 'bogus'$"):
+        CostConfig(method="bogus")
 
 
 @pytest.mark.parametrize("p", [1, 2, 3])
 def test_fast_paths_equal_the_truncated_moment_formula(p):
-    from placecam.cost import _per_sample_cost_exact, _per_sample_cost_exact_full
+    from placecam.selection.cost import _per_sample_cost_exact, _per_sample_cost_exact_full
 
     mu = np.linspace(0.0, 3.5, 3501)
     np.testing.assert_allclose(_per_sample_cost_exact(mu, 0.1, p, 2.0),

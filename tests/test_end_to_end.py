@@ -1,14 +1,16 @@
 """The whole experiment on the tiny synthetic route: artefacts, tables and their consistency."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from placecam.config import preset
-from placecam.pipeline import run_experiment
-from placecam.policies import DEFAULT_POLICIES
+from placecam.experiment import run_experiment
+from placecam.selection.policies import DEFAULT_POLICIES
+from placecam.utils.fingerprint import output_fingerprint
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +59,21 @@ def test_numbers_are_consistent(tiny):
     # The localizer works on the tiny route: the best camera recalls most frames at 5 m
     assert s.loc["oracle_frame", "5m/10deg"] > 80.0
     assert np.isfinite(res.loc[res.success, "t_err_m"]).all()
+
+
+FINGERPRINT = Path(__file__).parent / "data" / "fingerprint_tiny_e2e.json"
+
+
+def test_outputs_equal_the_stored_fingerprint(tiny):
+    """Data, features, maps, results (runtime aside), selection and evaluation tables are the
+    same values as the stored fingerprint: a change of code that changes a number fails here.
+    After a deliberate change (a new world version, a new default), store the new one with
+    ``python -c "from placecam.utils.fingerprint import output_fingerprint; ..."``."""
+    exp, _, _ = tiny
+    want = json.loads(FINGERPRINT.read_text())
+    got = output_fingerprint(exp)
+    assert {k: got.get(k) for k in want} == want
+    assert set(got) == set(want)
 
 
 def test_second_run_skips_every_stage(tiny):

@@ -46,13 +46,13 @@ def test_a_second_run_extracts_nothing(rig, monkeypatch):
     calls = []
     orig = features._extract_job
     monkeypatch.setattr(features, "_extract_job", lambda j: calls.append(j) or orig(j))
-    features.main(rig["query"], rig["query_h5"], progress=False)
+    features.extract_traverse(rig["query"], rig["query_h5"], progress=False)
     assert calls == []
 
 
 def test_a_file_of_another_configuration_is_refused(rig):
     with pytest.raises(InputError, match="another configuration"):
-        features.main(rig["query"], rig["query_h5"], conf={"max_keypoints": 100}, progress=False)
+        features.extract_traverse(rig["query"], rig["query_h5"], conf={"max_keypoints": 100}, progress=False)
 
 
 def test_resize_maps_keypoints_back_to_full_resolution(rig):
@@ -71,8 +71,8 @@ def test_parallel_extraction_gives_the_same_features(tmp_path):
     world = make_world(10, seed=3)
     cams = {"FL": default_cameras(160, 120)["FL"]}
     make_traverse(tmp_path / "t", world, np.arange(4.0), cameras=cams, gnss_sigma=None)
-    a = features.main(tmp_path / "t", tmp_path / "a.h5", workers=1, progress=False)
-    b = features.main(tmp_path / "t", tmp_path / "b.h5", workers=2, progress=False)
+    a = features.extract_traverse(tmp_path / "t", tmp_path / "a.h5", workers=1, progress=False)
+    b = features.extract_traverse(tmp_path / "t", tmp_path / "b.h5", workers=2, progress=False)
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
         for n in features.list_images(fa):
             x, y = features.read_features(fa, n), features.read_features(fb, n)

@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fordav_fixture import K_FIXTURE, ORIGIN, ORIGIN_ALT, SHORT, FordFixture, body_from_camera
+from placecam.data.kapture_io import read_traverse
 from placecam.errors import InputError
 from placecam.importers.enu import (
     WGS84_A,
@@ -22,7 +23,6 @@ from placecam.importers.fordav import MARKER, FordAVConfig, import_log, load_log
 from placecam.importers.fordav_calib import read_extrinsics, read_intrinsics
 from placecam.importers.rosbag_io import read_pose_topic
 from placecam.importers.trajectory import interpolate_poses, subsample_by_distance
-from placecam.kapture_io import read_traverse
 
 
 @pytest.fixture(scope="module")

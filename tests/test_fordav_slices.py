@@ -10,8 +10,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from fordav_fixture import FordFixture
-from placecam.dataset import Camera, Frame, Traverse
-from placecam.geometry import Pose
+from placecam.data.dataset import Camera, Frame, Traverse
+from placecam.data.kapture_io import read_traverse
 from placecam.importers.fordav import (
     EXPERIMENT_MARKER,
     PAPER_TRAVERSES,
@@ -20,8 +20,8 @@ from placecam.importers.fordav import (
 )
 from placecam.importers.slices import crop_to_slices, overlapping_slices, write_logs_csv
 from placecam.importers.trajectory import cumulative_distance
-from placecam.kapture_io import read_traverse
-from placecam.places import make_segmentation, read_logs
+from placecam.selection.places import make_segmentation, read_logs
+from placecam.utils.geometry import Pose
 
 
 def line_traverse(name: str, xs: np.ndarray, y: float = 0.0) -> Traverse:

@@ -1,6 +1,12 @@
 import numpy as np
 
-from placecam.geometry import Pose, matrix_to_quat, pose_errors, quat_to_matrix, rotation_about_z
+from placecam.utils.geometry import (
+    Pose,
+    matrix_to_quat,
+    pose_errors,
+    quat_to_matrix,
+    rotation_about_z,
+)
 
 
 def test_quaternion_round_trip_keeps_w_positive():

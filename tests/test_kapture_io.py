@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from placecam.dataset import Camera, Frame, Traverse
-from placecam.geometry import Pose, rotation_about_z
-from placecam.kapture_io import read_traverse, write_traverse
+from placecam.data.dataset import Camera, Frame, Traverse
+from placecam.data.kapture_io import read_traverse, write_traverse
+from placecam.utils.geometry import Pose, rotation_about_z
 
 
 def make_traverse(root, rig=True):

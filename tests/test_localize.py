@@ -12,10 +12,11 @@ import pytest
 
 from kapture_fixtures import case
 from placecam import localize
+from placecam.data.kapture_io import read_traverse
+from placecam.data.results import GPNP, RESULT_COLUMNS, validate_results
 from placecam.errors import InputError, StageError
-from placecam.geometry import pose_errors
-from placecam.kapture_io import read_traverse
-from placecam.results import GPNP, RESULT_COLUMNS, validate_results
+from placecam.localization.frame import FrameLocalizer
+from placecam.utils.geometry import pose_errors
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +31,12 @@ def percam(tmp_path_factory):
 
 def _run(c, out, **kw):
     qf = kw.pop("query_features", c["query_h5"])
-    return localize.main(c["maps"], c["mapping"], kw.pop("query", c["query"]), qf, c["map_h5"],
-                         out, progress=False, **kw)
+    if "frame" in kw:
+        kw["error_frame"] = kw.pop("frame")
+    localize.localize_traverse(maps_dir=c["maps"], mapping_dir=c["mapping"],
+                               query_dir=kw.pop("query", c["query"]), query_features=qf,
+                               mapping_features=c["map_h5"], out=out, progress=False, **kw)
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +85,7 @@ def test_stored_pose_is_the_camera_pose_and_rig_errors_use_the_calibration(rig, 
     for r in df[df["success"] & (df["camera"] != GPNP)].itertuples():
         f = fr[r.timestamp]
         qe, te = np.array([r.qw, r.qx, r.qy, r.qz]), np.array([r.tx, r.ty, r.tz])
-        from placecam.geometry import Pose
+        from placecam.utils.geometry import Pose
 
         est = Pose(qe, te)
         rig_est = q.cam_from_rig[r.camera].inverse() * est
@@ -101,21 +106,22 @@ def test_a_killed_run_resumes_without_recomputing_finished_frames(rig, rig_resul
                                                                   monkeypatch):
     df, _ = rig_results
     out = tmp_path / "r.parquet"
-    orig = localize.localize_frame
+    orig = FrameLocalizer.localize
     calls = []
 
-    def dying(job):
+    def dying(self, job):
         if len(calls) == 2:
             raise KeyboardInterrupt
-        calls.append(job["timestamp"])
-        return orig(job)
+        calls.append(job.timestamp)
+        return orig(self, job)
 
-    monkeypatch.setattr(localize, "localize_frame", dying)
+    monkeypatch.setattr(FrameLocalizer, "localize", dying)
     with pytest.raises(KeyboardInterrupt):
         _run(rig, out)
     assert not out.exists() and out.with_name(out.name + ".partial.jsonl").exists()
     calls.clear()
-    monkeypatch.setattr(localize, "localize_frame", lambda j: calls.append(j["timestamp"]) or orig(j))
+    monkeypatch.setattr(FrameLocalizer, "localize",
+                        lambda self, j: calls.append(j.timestamp) or orig(self, j))
     df2 = pd.read_parquet(_run(rig, out))
     assert len(calls) == 3 and calls == [1002, 1003, 1004]
     cols = [c for c in df.columns if c != "runtime_s"]
@@ -261,7 +267,7 @@ def test_poselib_and_pycolmap_estimators_agree(rig, rig_results, tmp_path):
 def test_joint_map_localizes_each_camera_against_its_own_images(rig, tmp_path):
     from placecam import mapping
 
-    mapping.main(rig["mapping"], rig["map_h5"], tmp_path / "joint", joint=True,
+    mapping.build_maps(rig["mapping"], rig["map_h5"], tmp_path / "joint", joint=True,
                  cameras=["FL", "SL"])
     c = {**rig, "maps": tmp_path / "joint"}
     df = pd.read_parquet(_run(c, tmp_path / "j.parquet", cameras=["FL", "SL"]))

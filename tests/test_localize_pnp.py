@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from kapture_fixtures import RIG_OFFSETS, RIG_YAWS, cam_from_rig_yaw, default_cameras
-from placecam import pnp
-from placecam.geometry import Pose, rotation_about_z
+from placecam.localization import pnp
+from placecam.utils.geometry import Pose, rotation_about_z
 
 
 def _project(cam, pose, X):

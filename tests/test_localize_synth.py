@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import pandas as pd
 import pytest
 
 pytestmark = [
@@ -28,7 +27,7 @@ pytestmark = [
 def test_front_cameras_on_the_synthetic_urban_street(tmp_path_factory):
     synth = pytest.importorskip("placecam.synth.writer")
     from placecam import features, localize, mapping
-    from placecam.kapture_io import read_traverse
+    from placecam.data.kapture_io import read_traverse
 
     root = tmp_path_factory.mktemp("synth")
     try:
@@ -37,15 +36,15 @@ def test_front_cameras_on_the_synthetic_urban_street(tmp_path_factory):
     except Exception as exc:  # no OpenGL context on this machine
         pytest.skip(f"synthetic world unavailable: {exc}")
     cams = ["FL", "FR"]
-    mh5 = features.main(data["mapping"], root / "mapping.h5", workers=2, cameras=cams,
+    mh5 = features.extract_traverse(data["mapping"], root / "mapping.h5", workers=2, cameras=cams,
                         progress=False)
-    qh5 = features.main(data["query"], root / "query.h5", workers=2, cameras=cams,
+    qh5 = features.extract_traverse(data["query"], root / "query.h5", workers=2, cameras=cams,
                         progress=False)
-    mapping.main(data["mapping"], mh5, root / "maps", cameras=cams)
-    out = localize.main(root / "maps", data["mapping"], data["query"], qh5, mh5,
-                        root / "results.parquet", cameras=cams, workers=2, gpnp=False,
-                        progress=False)
-    df = pd.read_parquet(out)
+    mapping.build_maps(data["mapping"], mh5, root / "maps", cameras=cams)
+    df = localize.localize_traverse(
+        maps_dir=root / "maps", mapping_dir=data["mapping"], query_dir=data["query"],
+        query_features=qh5, mapping_features=mh5, out=root / "results.parquet", cameras=cams,
+        workers=2, gpnp=False, progress=False)
     q = read_traverse(data["query"])
     x = {f.timestamp: f.rig_from_world.center[0] for f in q.frames}
     urban = df[df["timestamp"].map(x) < 70.0]

@@ -9,10 +9,11 @@ import pycolmap
 import pytest
 
 from kapture_fixtures import case, make_world
-from placecam import mapping, matching, pairs
+from placecam import mapping
+from placecam.data.kapture_io import read_traverse
 from placecam.errors import InputError
-from placecam.geometry import Pose
-from placecam.kapture_io import read_traverse
+from placecam.localization import matching, pairs
+from placecam.utils.geometry import Pose, from_rigid3d
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,7 @@ def test_per_camera_maps_have_accurate_points_and_fixed_poses(rig):
         rec = pycolmap.Reconstruction(str(d))
         assert rec.num_points3D() == s["num_points3D"]
         for im in rec.images.values():  # poses held fixed
-            p = mapping.pose_from_rigid3d(im.cam_from_world())
+            p = from_rigid3d(im.cam_from_world())
             assert np.allclose(p.matrix, gt[im.name].matrix, atol=1e-9)
         xyz = np.array([p.xyz for p in rec.points3D.values()])
         dist = np.min(np.stack([np.abs((xyz - pl.origin) @ pl.normal) for pl in world]), axis=0)
@@ -89,19 +90,19 @@ def test_per_camera_maps_have_accurate_points_and_fixed_poses(rig):
 
 def test_mapping_is_deterministic_and_resumes(rig, tmp_path):
     out = tmp_path / "maps"
-    mapping.main(rig["mapping"], rig["map_h5"], out, cameras=["FL"])
+    mapping.build_maps(rig["mapping"], rig["map_h5"], out, cameras=["FL"])
     a = pycolmap.Reconstruction(str(out / "FL"))
     b = pycolmap.Reconstruction(str(rig["maps"] / "FL"))
     xa = np.array([a.points3D[i].xyz for i in sorted(a.points3D)])
     xb = np.array([b.points3D[i].xyz for i in sorted(b.points3D)])
     assert np.array_equal(xa, xb)
     mtime = (out / "FL" / "points3D.bin").stat().st_mtime_ns
-    mapping.main(rig["mapping"], rig["map_h5"], out, cameras=["FL"])  # complete: not rebuilt
+    mapping.build_maps(rig["mapping"], rig["map_h5"], out, cameras=["FL"])  # complete: not rebuilt
     assert (out / "FL" / "points3D.bin").stat().st_mtime_ns == mtime
 
 
 def test_joint_map_holds_every_camera(rig, tmp_path):
-    st = mapping.main(rig["mapping"], rig["map_h5"], tmp_path / "joint", joint=True,
+    st = mapping.build_maps(rig["mapping"], rig["map_h5"], tmp_path / "joint", joint=True,
                       cameras=["FL", "SL"])
     assert st["mode"] == "joint" and list(st["maps"]) == ["joint"]
     s = st["maps"]["joint"]
@@ -112,11 +113,11 @@ def test_joint_map_holds_every_camera(rig, tmp_path):
 
 def test_mapping_input_errors_name_the_problem(rig, tmp_path):
     with pytest.raises(InputError, match="unknown cameras"):
-        mapping.main(rig["mapping"], rig["map_h5"], tmp_path / "m", cameras=["XX"])
+        mapping.build_maps(rig["mapping"], rig["map_h5"], tmp_path / "m", cameras=["XX"])
     with pytest.raises(InputError, match="features file not found"):
-        mapping.main(rig["mapping"], tmp_path / "nope.h5", tmp_path / "m")
+        mapping.build_maps(rig["mapping"], tmp_path / "nope.h5", tmp_path / "m")
     with pytest.raises(InputError, match="no poses"):
-        mapping.main(rig["query"].parent / "noposes", rig["map_h5"], tmp_path / "m") \
+        mapping.build_maps(rig["query"].parent / "noposes", rig["map_h5"], tmp_path / "m") \
             if _strip_poses(rig, tmp_path) else None
 
 

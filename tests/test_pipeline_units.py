@@ -6,14 +6,15 @@ import pandas as pd
 import pytest
 
 from placecam.ablation import ablation
-from placecam.api import evaluate_results, select
+from placecam.api import evaluate, select
 from placecam.config import load_config, preset
+from placecam.data.frames import read_frames
+from placecam.data.results import read_results
 from placecam.errors import InputError
-from placecam.frames import read_frames
-from placecam.pipeline import Runner
-from placecam.places import PlaceConfig, read_logs
+from placecam.experiment import Runner
 from placecam.report import build_report
-from placecam.results import read_results
+from placecam.selection.places import PlaceConfig, read_logs
+from placecam.selection.table import SelectionConfig
 
 DATA = Path(__file__).parent / "data"
 
@@ -76,10 +77,11 @@ def test_stage_is_skipped_when_key_and_outputs_are_unchanged(tmp_path):
 
 
 def test_report_and_ablation_on_the_example_tables(tmp_path):
-    sel, _ = select(DATA / "training_results.csv", DATA / "training_frames.csv", tmp_path,
-                    logs=DATA / "logs.csv", places=PlaceConfig(slice_m=300))
-    ev, _ = evaluate_results(DATA / "query_results.csv", DATA / "query_frames.csv",
-                             tmp_path / "selection.json", tmp_path / "eval")
+    sel = select(results=DATA / "training_results.csv", frames=DATA / "training_frames.csv",
+                 out=tmp_path, logs=DATA / "logs.csv",
+                 conf=SelectionConfig(places=PlaceConfig(slice_m=300))).selection
+    ev = evaluate(results=DATA / "query_results.csv", frames=DATA / "query_frames.csv",
+                  selection=tmp_path / "selection.json", out=tmp_path / "eval").evaluation
     ab = ablation(read_results(DATA / "training_results.csv"), read_frames(DATA / "training_frames.csv"),
                   read_results(DATA / "query_results.csv"), read_frames(DATA / "query_frames.csv"),
                   sel, read_logs(DATA / "logs.csv"))

@@ -3,14 +3,14 @@ import pandas as pd
 import pytest
 
 from placecam.errors import InputError
-from placecam.places import (
+from placecam.selection.places import (
     PlaceConfig,
     Route,
     assign_places,
     make_places,
     make_segmentation,
-    route_arclength,
 )
+from placecam.utils.geometry import route_arclength
 
 
 def straight(n=201, spacing=1.0):
@@ -68,7 +68,7 @@ def test_segmentation_cuts_logs_into_about_1km_slices():
 
 
 def test_gnss_dropouts_are_bridged_by_interpolation_in_time():
-    from placecam.frames import bridge_prior_gaps
+    from placecam.data.frames import bridge_prior_gaps
 
     prior = np.array([[0.0, 0, 0], [np.nan] * 3, [np.nan] * 3, [3.0, 3.0, 0], [np.nan] * 3])
     out = bridge_prior_gaps(np.array([0, 1, 2, 3, 4]), prior)

@@ -4,7 +4,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from placecam.cost import CostConfig
 from placecam.evaluate import (
     EvalConfig,
     camera_recall,
@@ -13,8 +12,9 @@ from placecam.evaluate import (
     summary_latex,
     summary_markdown,
 )
-from placecam.policies import PolicyConfig, build_context, run_policies
-from placecam.selection import SelectionConfig, build_selection
+from placecam.selection.cost import CostConfig
+from placecam.selection.policies import PolicyConfig, build_context, run_policies
+from placecam.selection.table import SelectionConfig, build_selection
 from selection_fixtures import frames_table, results_table, two_camera_training
 
 EXACT = SelectionConfig(cost=CostConfig(method="exact"))

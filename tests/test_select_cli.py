@@ -8,9 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from placecam.api import evaluate_results, select
+from placecam.api import evaluate, select
 from placecam.errors import InputError
-from placecam.places import PlaceConfig
 from selection_fixtures import frames_table, two_camera_training
 
 DATA = Path(__file__).parent / "data"
@@ -63,7 +62,7 @@ def test_duplicate_rows_are_rejected_with_the_row(tmp_path, train):
     _, frames, res, _ = train
     p = write(pd.concat([res, res.iloc[[5]]]), tmp_path / "dup.csv")
     with pytest.raises(InputError, match=r"dup.csv: row 402: duplicate row for timestamp 5 camera A"):
-        select(p, frames, tmp_path / "o")
+        select(results=p, frames=frames, out=tmp_path / "o")
 
 
 def test_nan_error_for_a_success_is_rejected(tmp_path, train):
@@ -72,37 +71,37 @@ def test_nan_error_for_a_success_is_rejected(tmp_path, train):
     res.loc[7, "t_err_m"] = np.nan
     p = write(res, tmp_path / "nan.csv")
     with pytest.raises(InputError, match=r"nan.csv: row 7: t_err_m is NaN"):
-        select(p, frames, tmp_path / "o")
+        select(results=p, frames=frames, out=tmp_path / "o")
 
 
 def test_unknown_camera_in_query_is_rejected(tmp_path, train):
     tr, frames, res, fr = train
-    select(tr, frames, tmp_path / "sel")
+    select(results=tr, frames=frames, out=tmp_path / "sel")
     q = res.copy()
     q.loc[3, "camera"] = "RR"
     p = write(q, tmp_path / "q.csv")
     with pytest.raises(InputError, match=r"q.csv: row 3: unknown cameras \['RR'\]"):
-        evaluate_results(p, frames, tmp_path / "sel" / "selection.json", tmp_path / "ev")
+        evaluate(results=p, frames=frames, selection=tmp_path / "sel" / "selection.json", out=tmp_path / "ev")
 
 
 def test_query_frames_without_ground_truth_are_rejected(tmp_path, train):
     tr, frames, res, fr = train
-    select(tr, frames, tmp_path / "sel")
+    select(results=tr, frames=frames, out=tmp_path / "sel")
     f = fr.copy()
     f.loc[4, ["x", "y", "z"]] = np.nan
     fp = write(f, tmp_path / "qf.csv")
     with pytest.raises(InputError, match="query frame 4 has no ground truth"):
-        evaluate_results(tr, fp, tmp_path / "sel" / "selection.json", tmp_path / "ev")
+        evaluate(results=tr, frames=fp, selection=tmp_path / "sel" / "selection.json", out=tmp_path / "ev")
 
 
 def test_training_shorter_than_one_place_is_rejected(tmp_path):
     res, fr = two_camera_training(30)
     with pytest.raises(InputError, match="29.0 m long, shorter than one place"):
-        select(write(res, tmp_path / "r.csv"), write(fr, tmp_path / "f.csv"), tmp_path / "o")
+        select(results=write(res, tmp_path / "r.csv"), frames=write(fr, tmp_path / "f.csv"), out=tmp_path / "o")
 
 
 def test_results_timestamp_not_in_dataset_is_rejected(tmp_path, train):
     tr, _, res, _ = train
     fp = write(frames_table(150), tmp_path / "short_frames.csv")
     with pytest.raises(InputError, match="timestamp 150 is not a frame of the dataset"):
-        select(tr, fp, tmp_path / "o", places=PlaceConfig())
+        select(results=tr, frames=fp, out=tmp_path / "o")

@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from placecam.cost import CostConfig
-from placecam.selection import SelectionConfig, build_selection, gather_windows, load_selection
+from placecam.selection.cost import CostConfig
+from placecam.selection.table import (
+    SelectionConfig,
+    build_selection,
+    gather_windows,
+    load_selection,
+)
 from selection_fixtures import frames_table, results_table, two_camera_training
 
 EXACT = SelectionConfig(cost=CostConfig(method="exact"))

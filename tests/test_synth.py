@@ -9,11 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from placecam.geometry import Pose, pose_errors
 from placecam.synth import SCENARIOS, build, generate
 from placecam.synth.mesh import GROUND_CHUNK
 from placecam.synth.rig import CAMERA_NAMES
 from placecam.synth.writer import WORLD_VERSION
+from placecam.utils.geometry import Pose, pose_errors
 
 KAPTURE_FILES = [
     "sensors.txt",
@@ -495,7 +495,7 @@ def test_files_follow_the_kapture_text_format(small):
 
 
 def test_gnss_records_are_in_the_pose_frame_near_the_vehicle(small):
-    from placecam.kapture_io import read_traverse
+    from placecam.data.kapture_io import read_traverse
 
     t = read_traverse(small / "query")
     g, p = t.gnss_positions(), t.frame_positions()
@@ -505,7 +505,7 @@ def test_gnss_records_are_in_the_pose_frame_near_the_vehicle(small):
 
 
 def test_rigs_txt_is_slightly_off_from_the_true_mounting(small):
-    from placecam.kapture_io import read_traverse
+    from placecam.data.kapture_io import read_traverse
 
     scene = json.loads((small / "scene.json").read_text())
     rig = read_traverse(small / "query").cam_from_rig
@@ -517,7 +517,7 @@ def test_rigs_txt_is_slightly_off_from_the_true_mounting(small):
 
 
 def test_logs_csv_spans_the_training_trajectory(small):
-    from placecam.kapture_io import read_traverse
+    from placecam.data.kapture_io import read_traverse
 
     logs = pd.read_csv(small / "logs.csv")
     assert list(logs.columns) == ["log", "env", "s_start_m", "s_end_m"]
@@ -676,7 +676,7 @@ def test_cli_synth_writes_a_dataset(tmp_path):
 # experiment and the calibration run them.
 @pytest.fixture(scope="module")
 def urban_results(tiny):
-    from placecam.synth.check import evaluate_stretch
+    from placecam.calibration import evaluate_stretch
 
     rows = evaluate_stretch(
         tiny,
@@ -715,7 +715,7 @@ def test_camera_facing_open_field_or_blank_wall_gets_far_fewer_inliers(urban_res
 
 
 def test_calibrate_tabulates_single_camera_recall_per_environment(tiny):
-    from placecam.synth.check import calibrate, figures
+    from placecam.calibration import calibrate, figures
 
     df, summary = calibrate(tiny, query_step=10, workers=1, cameras=("FL",))
     assert list(summary.index) == ["suburban", "urban"] and list(summary.columns) == ["FL"]

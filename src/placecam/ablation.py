@@ -11,7 +11,7 @@ from dataclasses import replace
 import pandas as pd
 
 from .evaluate import EvalConfig, evaluate
-from .selection import Selection, SelectionConfig, build_selection
+from .selection.table import Selection, SelectionConfig, build_selection
 
 DEFAULT_GRID = (
     [{"p": p} for p in (1.0, 2.0, 3.0)]

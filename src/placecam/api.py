@@ -1,41 +1,254 @@
-"""The Python API a notebook user calls: each stage as one function over paths."""
+"""The Python API: one function per stage, in pipeline order, keyword arguments only.
+
+Every function returns a small typed result: ``paths`` (what it wrote) and the table or
+summary it computed, in memory. Each ``placecam`` command calls exactly one of these, so the
+command line and a notebook run the same code::
+
+    from placecam import api
+    data = api.synth(out="exp/data", scenario="tiny")
+    feats = {t: api.extract_features(traverse=d, out=f"exp/features/{t}.h5")
+             for t, d in data.traverses.items()}
+    maps = api.build_maps(mapping=data.traverses["mapping"], features=feats["mapping"].path,
+                          out="exp/maps")
+    train = api.localize(maps_dir="exp/maps", query=data.traverses["training"],
+                         query_features=feats["training"].path, out="exp/results/training.parquet")
+    sel = api.select(results=train.path, frames=data.traverses["training"], out="exp")
+    ...
+
+``update`` (fleet learning) is reserved for the statistics store.
+"""
 
 from __future__ import annotations
 
-from dataclasses import replace
+import warnings
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .cost import CostConfig
-from .evaluate import EvalConfig, Evaluation, evaluate
-from .frames import read_frames
-from .places import PlaceConfig, read_logs
-from .results import read_results
-from .selection import Selection, SelectionConfig, build_selection, load_selection
+import pandas as pd
+
+from .config import ExperimentConfig
+from .errors import InputError
+from .evaluate import EvalConfig, Evaluation
+from .selection.table import Selection, SelectionConfig
 
 
-def select(
-    results: str | Path, frames: str | Path, out_dir: str | Path, logs: str | Path | None = None,
-    places: PlaceConfig | None = None, cost: CostConfig | None = None, min_samples: int = 5,
-    cameras: list[str] | None = None,
-) -> tuple[Selection, tuple[Path, Path]]:
+@dataclass
+class SynthResult:
+    """``synth``: one kapture dataset per traverse, the scene description and logs.csv."""
+
+    paths: dict[str, Path]
+    traverses: dict[str, Path]
+
+
+@dataclass
+class FeaturesResult:
+    """``extract_features``: the features file and how many images it holds / failed."""
+
+    paths: dict[str, Path]
+    path: Path
+    num_images: int
+    num_failed: int
+
+
+@dataclass
+class MapsResult:
+    """``build_maps``: the maps folder and its statistics per model (images, points, ...)."""
+
+    paths: dict[str, Path]
+    out_dir: Path
+    stats: dict
+
+
+@dataclass
+class LocalizeResult:
+    """``localize``: the results table, in memory and on disk."""
+
+    paths: dict[str, Path]
+    path: Path
+    table: pd.DataFrame
+
+
+@dataclass
+class SelectResult:
+    """``select``: the learned place -> camera table."""
+
+    paths: dict[str, Path]
+    selection: Selection
+
+
+@dataclass
+class EvaluateResult:
+    """``evaluate``: recall per log, failed slices and compute per policy."""
+
+    paths: dict[str, Path]
+    evaluation: Evaluation
+
+    @property
+    def summary(self) -> pd.DataFrame:
+        return self.evaluation.summary
+
+    @property
+    def failures(self) -> pd.DataFrame:
+        return self.evaluation.failures
+
+
+@dataclass
+class ReportResult:
+    """``report``: the HTML report of an experiment folder."""
+
+    paths: dict[str, Path]
+    path: Path
+
+
+@dataclass
+class ExperimentResult:
+    """``run_experiment``: the experiment folder, its report and the stages' records."""
+
+    paths: dict[str, Path]
+    exp_dir: Path
+    report: Path
+    stages: dict = field(default_factory=dict)
+
+
+def synth(*, out: str | Path, scenario: str = "demo", seed: int = 0, length_m: float | None = None,
+          size: tuple[int, int] | None = None, traverses: list[str] | None = None,
+          gnss_sigma_m: float = 2.0, workers: int | None = None,
+          progress: bool = True) -> SynthResult:
+    """Render the synthetic world: one kapture dataset per traverse under ``out``."""
+    from .synth import SCENARIOS, generate
+
+    if scenario not in SCENARIOS:
+        raise InputError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
+                         "scenario")
+    trav = generate(out, scenario=scenario, seed=seed, length_m=length_m, size=size,
+                    traverses=traverses, progress=progress, gnss_sigma_m=gnss_sigma_m,
+                    workers=workers)
+    out = Path(out)
+    paths = {**trav, "scene": out / "scene.json", "logs": out / "logs.csv"}
+    return SynthResult(paths={k: Path(v) for k, v in paths.items()},
+                       traverses={k: Path(v) for k, v in trav.items()})
+
+
+def extract_features(*, traverse: str | Path, out: str | Path, conf: dict | None = None,
+                     workers: int = 1, cameras: list[str] | None = None,
+                     import_kapture: bool = False, keypoints_type: str | None = None,
+                     descriptors_type: str | None = None,
+                     progress: bool = True) -> FeaturesResult:
+    """Local features of every image of a kapture traverse into an HDF5 file (resumable).
+
+    ``import_kapture``: import the dataset's own kapture local features instead of extracting.
+    """
+    import h5py
+
+    from . import features
+
+    if import_kapture:
+        path = features.import_kapture_features(traverse, out, keypoints_type, descriptors_type)
+    else:
+        path = features.extract_traverse(traverse, out, conf=conf, workers=workers,
+                                         cameras=cameras, progress=progress)
+    with h5py.File(path, "r") as f:
+        listed = features.list_images(f)
+    failed = sum(1 for e in listed.values() if e is not None)
+    return FeaturesResult({"features": Path(path)}, Path(path), len(listed), failed)
+
+
+def build_maps(*, mapping: str | Path, features: str | Path, out: str | Path,
+               conf: dict | None = None, joint: bool = False,
+               cameras: list[str] | None = None) -> MapsResult:
+    """Triangulate maps from the known poses of a mapping traverse (COLMAP models)."""
+    from .mapping import build_maps as build
+
+    stats = build(mapping, features, out, conf=conf, joint=joint, cameras=cameras)
+    out = Path(out)
+    paths = {"stats": out / "stats.json", **{name: out / name for name in stats["maps"]}}
+    return MapsResult(paths, out, stats)
+
+
+def localize(*, maps_dir: str | Path, query: str | Path, out: str | Path,
+             mapping: str | Path | None = None, mapping_features: str | Path | None = None,
+             query_features: str | Path | None = None, conf: dict | None = None,
+             selection: str | Path | None = None, workers: int = 1, gpnp: bool = True,
+             error_frame: str = "rig", cameras: list[str] | None = None,
+             timestamps: list[int] | None = None, write_kapture: bool = True,
+             progress: bool = True) -> LocalizeResult:
+    """Localize a query traverse against the maps: PnP per image, generalized PnP per frame.
+
+    ``mapping`` and ``mapping_features`` default to those the maps were built from (their
+    ``stats.json``); ``out`` is a results table (.parquet/.csv) or a folder, which gets
+    ``<query name>.parquet``. ``selection``: deploy mode, only each place's chosen camera.
+    """
+    from .localize import localize_traverse
+    from .mapping import maps_inputs
+
+    maps_dir, query, out = Path(maps_dir), Path(query), Path(out)
+    mapping, mapping_features = maps_inputs(maps_dir, mapping, mapping_features)
+    if out.suffix not in (".parquet", ".csv"):
+        out = out / f"{query.name}.parquet"
+    df = localize_traverse(maps_dir=maps_dir, mapping_dir=mapping, query_dir=query, out=out,
+                           mapping_features=mapping_features, query_features=query_features,
+                           conf=conf, selection=selection, workers=workers, gpnp=gpnp,
+                           error_frame=error_frame, cameras=cameras, timestamps=timestamps,
+                           write_kapture=write_kapture, progress=progress)
+    paths = {"results": out}
+    if write_kapture:
+        paths["kapture"] = out.parent / f"{out.stem}_kapture"
+    return LocalizeResult(paths, out, df)
+
+
+def select(*, results: str | Path, frames: str | Path, out: str | Path,
+           logs: str | Path | None = None, conf: SelectionConfig | None = None,
+           cameras: list[str] | None = None) -> SelectResult:
     """Training results + training frames -> ``selection.parquet`` and ``selection.json``."""
-    conf = SelectionConfig(places=places or PlaceConfig(), cost=cost or CostConfig(),
-                           min_samples=min_samples)
-    res = read_results(results, require_errors=True, cameras=cameras)
-    fr = read_frames(frames)
-    lg = read_logs(logs) if logs else None
-    sel = build_selection(res, fr, cameras=cameras, conf=conf, logs=lg, source=str(results))
-    return sel, sel.save(out_dir)
+    from .selection.table import learn_selection
+
+    sel, (pq, js) = learn_selection(results, frames, out, logs=logs, conf=conf, cameras=cameras)
+    return SelectResult({"parquet": pq, "json": js}, sel)
 
 
-def evaluate_results(
-    results: str | Path, frames: str | Path, selection: str | Path, out_dir: str | Path,
-    policies: list[str] | None = None, seed: int = 0, conf: EvalConfig | None = None,
-) -> tuple[Evaluation, dict[str, Path]]:
-    """Query results + selection -> evaluation tables in ``out_dir``."""
+def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, out: str | Path,
+             conf: EvalConfig | None = None,
+             policies: list[str] | None = None) -> EvaluateResult:
+    """Query results + selection -> evaluation tables in ``out`` (``policies`` overrides
+    ``conf.policies``; every other option, seeds included, is the caller's ``conf``)."""
+    from .data.frames import read_frames
+    from .data.results import read_results
+    from .evaluate import evaluate as run_evaluation
+    from .selection.table import load_selection
+
+    conf = conf or EvalConfig()
+    if policies:
+        conf = replace(conf, policies=list(policies))
     sel = load_selection(selection)
     res = read_results(results, require_errors=True, cameras=sel.cameras)
-    fr = read_frames(frames)
-    conf = replace(conf or EvalConfig(), policies=policies or (conf.policies if conf else None), seed=seed)
-    ev = evaluate(res, fr, sel, conf, source=str(results))
-    return ev, ev.save(out_dir)
+    ev = run_evaluation(res, read_frames(frames), sel, conf, source=str(results))
+    return EvaluateResult(ev.save(out), ev)
+
+
+def report(*, exp_dir: str | Path, title: str | None = None) -> ReportResult:
+    """(Re)build ``report.html`` of an experiment folder from what its stages wrote."""
+    from .experiment import build_experiment_report
+
+    path = build_experiment_report(Path(exp_dir), title=title)
+    return ReportResult({"report": path}, path)
+
+
+def run_experiment(*, conf: ExperimentConfig, out: str | Path, echo=print) -> ExperimentResult:
+    """Every stage of an experiment in one resumable folder: data to report."""
+    from .experiment import run_experiment as run
+
+    out = Path(out)
+    path = run(conf, out, echo=echo)
+    return ExperimentResult({"report": path, "run": out / "run.json"}, out, path)
+
+
+def evaluate_results(results, frames, selection, out_dir, policies=None, seed=None, conf=None):
+    """Deprecated name of :func:`evaluate` (positional arguments), kept for one release."""
+    warnings.warn("placecam.api.evaluate_results is deprecated; use placecam.api.evaluate",
+                  FutureWarning, stacklevel=2)
+    conf = conf or EvalConfig()
+    if seed is not None:
+        conf = replace(conf, seed=seed)
+    r = evaluate(results=results, frames=frames, selection=selection, out=out_dir, conf=conf,
+                 policies=policies)
+    return r.evaluation, r.paths

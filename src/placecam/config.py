@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import tomllib
+import warnings
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from importlib import resources
 from pathlib import Path
 
-from .cost import CostConfig
 from .errors import InputError
 from .evaluate import EvalConfig
-from .places import PlaceConfig
-from .selection import SelectionConfig
+from .selection.cost import CostConfig
+from .selection.places import PlaceConfig
+from .selection.table import SelectionConfig
+from .utils.validate import boolean, one_of, positive
 
 QUERY_TRAVERSES = ("query", "query_timegap")
 
@@ -34,13 +36,24 @@ class DataConfig:
     query_timegap: str | None = None
     logs: str | None = None
 
+    def __post_init__(self) -> None:
+        one_of(self.source, ("synth", "kapture"), "data.source")
+        self.seed = positive(self.seed, "data.seed", integer=True, allow_zero=True)
+        positive(self.gnss_sigma_m, "data.gnss_sigma_m", allow_zero=True)
+        if self.length_m is not None:
+            positive(self.length_m, "data.length_m")
+        if self.size is not None:
+            if not isinstance(self.size, (list, tuple)) or len(self.size) != 2:
+                raise InputError(f"must be [width, height], got {self.size!r}", "data.size")
+            self.size = [positive(v, "data.size", integer=True) for v in self.size]
+
 
 @dataclass
 class ExperimentConfig:
     name: str = "placecam experiment"
     seed: int = 0
     workers: int = 2
-    frame: str = "rig"  # evaluation frame: "rig" (vehicle) or "camera"
+    error_frame: str = "rig"  # errors of the vehicle (rig) pose, or of each camera's own
     ablation: bool = True
     data: DataConfig = field(default_factory=DataConfig)
     features: dict = field(default_factory=dict)
@@ -48,6 +61,15 @@ class ExperimentConfig:
     localize: dict = field(default_factory=dict)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     evaluate: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        self.workers = positive(self.workers, "workers", integer=True)
+        self.seed = positive(self.seed, "seed", integer=True, allow_zero=True)
+        boolean(self.ablation, "ablation")
+        one_of(self.error_frame, ("rig", "camera"), "error_frame")
+        for k in ("features", "mapping", "localize"):
+            if not isinstance(getattr(self, k), dict):
+                raise InputError("must be a table of options", k)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -76,7 +98,35 @@ _SUBCONFIGS = {
 }
 
 
+# Keys of earlier releases, still read (with a warning) for one release: old -> new.
+DEPRECATED_KEYS = {"frame": "error_frame"}
+
+
+def _renamed(d: dict, source: str) -> dict:
+    d = dict(d)
+    for old, new in DEPRECATED_KEYS.items():
+        if old in d:
+            warnings.warn(f"{source}: key {old!r} is deprecated; use {new!r}", FutureWarning,
+                          stacklevel=3)
+            if new in d:
+                raise InputError(f"both {old!r} (deprecated) and {new!r} are given", source)
+            d[new] = d.pop(old)
+    return d
+
+
+def _check_stage_options(conf: ExperimentConfig) -> None:
+    """The free-form stage tables, merged over their defaults now: a typo fails before work."""
+    from . import features, localize, mapping
+    from .utils.conf import merge_conf
+
+    merge_conf(features.default_conf, conf.features, "features")
+    merge_conf(mapping.default_conf, conf.mapping, "mapping")
+    merge_conf(localize.default_conf, conf.localize, "localize")
+
+
 def config_from_dict(d: dict, source: str = "<config>") -> ExperimentConfig:
+    """An :class:`ExperimentConfig` from a parsed TOML table, checked in full."""
+    d = _renamed(d, source)
     try:
         conf = _build(ExperimentConfig, d, "")
     except InputError as exc:
@@ -85,12 +135,14 @@ def config_from_dict(d: dict, source: str = "<config>") -> ExperimentConfig:
         raise InputError(f"bad configuration: {exc}", source) from exc
     if conf.evaluate.thresholds:
         conf.evaluate.thresholds = [tuple(t) for t in conf.evaluate.thresholds]
-    if conf.data.source not in ("synth", "kapture"):
-        raise InputError(f"data.source must be 'synth' or 'kapture', got {conf.data.source!r}", source)
     if conf.data.source == "kapture":
         for t in ("mapping", "training", "query"):
             if not getattr(conf.data, t):
                 raise InputError(f"data.{t} (a kapture folder) is required with source = 'kapture'", source)
+    try:
+        _check_stage_options(conf)
+    except InputError as exc:
+        raise InputError(str(exc), source) from exc
     return conf
 
 

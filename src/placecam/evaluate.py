@@ -14,21 +14,63 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .fileio import write_table, write_text
-from .frames import sorted_with_ground_truth
-from .policies import POLICY_NAMES, Choice, PolicyConfig, QueryContext, build_context, run_policies
-from .results import GPNP
-from .selection import Selection
+from .data.frames import sorted_with_ground_truth
+from .data.results import FAILURE_RECALL, GPNP, RECALL_THRESHOLDS
+from .errors import InputError
+from .selection.policies import (
+    POLICY_NAMES,
+    Choice,
+    PolicyConfig,
+    QueryContext,
+    build_context,
+    run_policies,
+)
+from .selection.table import Selection
+from .utils.fileio import write_table, write_text
+from .utils.validate import positive
 
 
 @dataclass
 class EvalConfig:
-    thresholds: list[tuple[float, float]] = field(
-        default_factory=lambda: [(0.25, 2.0), (0.5, 5.0), (5.0, 10.0)]
-    )
-    failure_recall: list[float] = field(default_factory=lambda: [0.30, 0.50, 0.70])
+    """How query results are judged: tolerances, failure thresholds, and the policies run."""
+
+    thresholds: list[tuple[float, float]] = field(default_factory=lambda: list(RECALL_THRESHOLDS))
+    failure_recall: list[float] = field(default_factory=lambda: list(FAILURE_RECALL))
     policies: list[str] | None = None
-    seed: int = 0
+    seed: int = 0  # seed of the random policy
+    weak_cost: float = PolicyConfig.weak_cost  # hybrid: a place's cost this high is a weak prior
+    min_inliers: int = PolicyConfig.min_inliers  # hybrid: fewer inliers trigger the fallback
+
+    def __post_init__(self) -> None:
+        w = "evaluate"
+        self.thresholds = [_tolerance(t, f"{w}.thresholds") for t in self.thresholds]
+        if len(self.failure_recall) != len(self.thresholds):
+            raise InputError(f"{len(self.failure_recall)} values for "
+                             f"{len(self.thresholds)} thresholds", f"{w}.failure_recall")
+        for r in self.failure_recall:
+            positive(r, f"{w}.failure_recall")
+            if r > 1:
+                raise InputError(f"is a fraction (0..1], got {r!r}", f"{w}.failure_recall")
+        if self.policies is not None:
+            unknown = [p for p in self.policies if p not in POLICY_NAMES]
+            if unknown or not self.policies:
+                raise InputError(f"unknown policies {unknown}; known: {', '.join(POLICY_NAMES)}",
+                                 f"{w}.policies")
+        self.seed = positive(self.seed, f"{w}.seed", integer=True, allow_zero=True)
+        positive(self.weak_cost, f"{w}.weak_cost")
+        self.min_inliers = positive(self.min_inliers, f"{w}.min_inliers", integer=True,
+                                    allow_zero=True)
+
+    def policy_config(self) -> PolicyConfig:
+        """The policies' configuration: every option of :class:`PolicyConfig` comes from here."""
+        return PolicyConfig(seed=self.seed, weak_cost=self.weak_cost,
+                            min_inliers=self.min_inliers, thresholds=list(self.thresholds))
+
+
+def _tolerance(t, option: str) -> tuple[float, float]:
+    if not isinstance(t, (list, tuple)) or len(t) != 2:
+        raise InputError(f"each threshold is [metres, degrees], got {t!r}", option)
+    return positive(t[0], option), positive(t[1], option)
 
 
 def threshold_label(t: float, r: float) -> str:
@@ -91,7 +133,7 @@ def evaluate(
     """Run every policy on the query results and tabulate recall, failures and compute."""
     conf = conf or EvalConfig()
     frames, gt = sorted_with_ground_truth(frames, source, "query")
-    pconf = PolicyConfig(seed=conf.seed, thresholds=list(conf.thresholds))
+    pconf = conf.policy_config()
     ctx = build_context(results, frames, selection, pconf, source)
     names = conf.policies or [n for n in POLICY_NAMES if n != "gpnp" or ctx.has_gpnp.any()]
     choices = run_policies(ctx, names)

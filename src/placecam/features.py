@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, StageError
-from .parallel import one_blas_thread, process_pool
+from .utils.conf import merge_conf
+from .utils.parallel import one_blas_thread, process_pool
 
 log = logging.getLogger(__name__)
 
@@ -43,16 +44,6 @@ default_conf: dict = {
 }
 
 _EXTRACTORS: dict[str, object] = {}
-
-
-def merge_conf(default: dict, conf: dict | None) -> dict:
-    """``default`` updated with ``conf`` (unknown keys are an error: they are usually typos)."""
-    out = dict(default)
-    for k, v in (conf or {}).items():
-        if k not in default:
-            raise InputError(f"unknown option {k!r}; known: {sorted(default)}", "conf")
-        out[k] = v
-    return out
 
 
 def quiet_colmap() -> None:
@@ -99,7 +90,7 @@ def extract_array(gray: np.ndarray, conf: dict | None = None) -> dict:
     Returns ``keypoints [N x 2]`` (COLMAP pixel convention), ``scales [N]``,
     ``orientations [N]``, ``descriptors [N x 128] uint8`` and ``image_size (W, H)``.
     """
-    conf = merge_conf(default_conf, conf)
+    conf = merge_conf(default_conf, conf, "features")
     h, w = gray.shape[:2]
     img = gray
     s = float(conf["resize"])
@@ -196,7 +187,7 @@ def list_images(f) -> dict[str, str | None]:
 
 
 @one_blas_thread
-def main(
+def extract_traverse(
     traverse_dir: str | Path,
     out_h5: str | Path,
     conf: dict | None = None,
@@ -213,9 +204,9 @@ def main(
     import h5py
     from tqdm import tqdm
 
-    from .kapture_io import read_traverse
+    from .data.kapture_io import read_traverse
 
-    conf = merge_conf(default_conf, conf)
+    conf = merge_conf(default_conf, conf, "features")
     if conf["type"] != "sift":
         raise InputError(f"unknown feature type {conf['type']!r} (use 'sift', or import kapture "
                          "features with import_kapture_features)", "conf")

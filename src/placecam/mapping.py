@@ -1,7 +1,7 @@
 """Triangulated maps from known mapping poses: one COLMAP model per camera (the paper) or joint.
 
-For each model: pairs of mapping images chosen by pose (:mod:`placecam.pairs`), descriptor
-matching (:mod:`placecam.matching`), geometric verification against the known relative pose
+For each model: pairs of mapping images chosen by pose (:mod:`placecam.localization.pairs`), descriptor
+matching (:mod:`placecam.localization.matching`), geometric verification against the known relative pose
 (Sampson distance to the epipolar line), then COLMAP's point triangulator
 (``pycolmap.triangulate_points``) with every pose held fixed, and a final filter by mean
 reprojection error and triangulation angle.
@@ -26,12 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import matching, pairs
 from .errors import InputError, StageError
-from .features import merge_conf, quiet_colmap, read_features
-from .fileio import write_json
-from .geometry import Pose
-from .parallel import one_blas_thread
+from .features import quiet_colmap, read_features
+from .localization import matching, pairs
+from .localization.maps import write_index
+from .utils.conf import merge_conf
+from .utils.fileio import write_json
+from .utils.geometry import to_rigid3d
+from .utils.parallel import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -47,28 +49,6 @@ default_conf: dict = {
     "min_track_length": 2,
     "seed": 0,
 }
-
-
-def rigid3d(pose: Pose):
-    import pycolmap
-
-    q = pose.qvec
-    return pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([q[1], q[2], q[3], q[0]])), pose.tvec)
-
-
-def pose_from_rigid3d(r) -> Pose:
-    xyzw = np.asarray(r.rotation.quat, dtype=np.float64)
-    return Pose(xyzw[[3, 0, 1, 2]], np.asarray(r.translation, dtype=np.float64))
-
-
-def _merge_nested(default: dict, conf: dict | None) -> dict:
-    conf = dict(conf or {})
-    out = merge_conf({k: v for k, v in default.items()}, {k: v for k, v in conf.items()
-                                                          if not isinstance(default.get(k), dict)})
-    for k, v in default.items():
-        if isinstance(v, dict):
-            out[k] = merge_conf(v, conf.get(k))
-    return out
 
 
 def set_seeds(seed: int) -> None:
@@ -155,7 +135,7 @@ def _triangulate(images, cams, verified, model_dir: Path, conf) -> object:
             iid = k + 1
             cid = cam_ids[im["camera"]]
             img = pycolmap.Image(name=im["name"], camera_id=cid, image_id=iid)
-            rec.add_image_with_trivial_frame(img, rigid3d(im["pose"]))
+            rec.add_image_with_trivial_frame(img, to_rigid3d(im["pose"]))
             db.write_image(pycolmap.Image(name=im["name"], camera_id=cid, image_id=iid),
                            use_image_id=True)
             frame = pycolmap.Frame(frame_id=iid, rig_id=cid)
@@ -209,55 +189,6 @@ def _filter_points(rec, max_err: float, min_angle_deg: float, min_track: int) ->
     return len(bad)
 
 
-INDEX_VERSION = 2
-
-
-def write_index(rec, path: Path) -> Path:
-    """The lookup table localization reads, as flat arrays (one read each)::
-
-        names [N] str, camera_ids [N], centers [N x 3], axes [N x 3] (optical axis in world),
-        qvecs [N x 4], tvecs [N x 3] (cam_from_world), offsets [N + 1],
-        p3d_rows [sum of keypoints] (row in points3D of keypoint k of image i at
-        offsets[i] + k; -1 = none), points3D [P x 3], point3D_ids [P]
-    """
-    import h5py
-
-    from .fileio import atomic_write
-
-    ids = np.array(sorted(rec.points3D), np.int64)
-    row = {int(i): k for k, i in enumerate(ids)}
-    xyz = np.array([rec.points3D[i].xyz for i in ids], np.float64).reshape(-1, 3)
-    names, cam_ids, centers, axes, qvecs, tvecs, rows = [], [], [], [], [], [], []
-    for iid in sorted(rec.images):
-        im = rec.images[iid]
-        pose = pose_from_rigid3d(im.cam_from_world())
-        names.append(im.name)
-        cam_ids.append(int(im.camera_id))
-        centers.append(pose.center)
-        axes.append(pose.R[2])
-        qvecs.append(pose.qvec)
-        tvecs.append(pose.tvec)
-        rows.append(np.array([row[p.point3D_id] if p.has_point3D() else -1 for p in im.points2D],
-                             np.int64))
-    offsets = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64)
-
-    def write(tmp):
-        with h5py.File(tmp, "w") as f:
-            f.attrs["version"] = INDEX_VERSION
-            f.create_dataset("names", data=np.array(names, dtype=h5py.string_dtype()))
-            f.create_dataset("camera_ids", data=np.array(cam_ids, np.int64))
-            for k, v in (("centers", centers), ("axes", axes), ("tvecs", tvecs)):
-                f.create_dataset(k, data=np.array(v, np.float64).reshape(-1, 3))
-            f.create_dataset("qvecs", data=np.array(qvecs, np.float64).reshape(-1, 4))
-            f.create_dataset("offsets", data=offsets)
-            f.create_dataset("p3d_rows", data=np.concatenate(rows) if rows else
-                             np.zeros(0, np.int64))
-            f.create_dataset("points3D", data=xyz)
-            f.create_dataset("point3D_ids", data=ids)
-
-    return atomic_write(path, write)
-
-
 def _stats(rec, n_pairs, n_verified, runtime, n_skipped) -> dict:
     n = rec.num_points3D()
     return {
@@ -294,7 +225,7 @@ def build_model(traverse, features_h5, cameras: list[str], model_dir: Path, conf
 
 
 @one_blas_thread
-def main(
+def build_maps(
     mapping_dir: str | Path,
     features_h5: str | Path,
     out_dir: str | Path,
@@ -310,9 +241,9 @@ def main(
     ``{"mode", "conf", "maps": {name: {num_images, num_points3D, mean_track_length,
     mean_reprojection_error_px, ...}}}``.
     """
-    from .kapture_io import read_traverse
+    from .data.kapture_io import read_traverse
 
-    conf = _merge_nested(default_conf, conf)
+    conf = merge_conf(default_conf, conf, "mapping")
     mapping_dir, out_dir = Path(mapping_dir), Path(out_dir)
     if not Path(features_h5).exists():
         raise InputError("features file not found (run `placecam features` first)", features_h5)
@@ -342,3 +273,21 @@ def main(
         write_json(stats_path, stats)
     write_json(stats_path, stats)
     return stats
+
+
+def maps_inputs(maps_dir: Path, mapping: str | Path | None, features: str | Path | None
+                ) -> tuple[Path, Path]:
+    """The mapping dataset and features a maps folder was built from (its ``stats.json``),
+    unless given; an error naming the file when neither is known."""
+    from .utils.fileio import read_json
+
+    st_path = Path(maps_dir) / "stats.json"
+    st = read_json(st_path, "maps statistics") if st_path.exists() else {}
+    if not isinstance(st, dict):
+        raise InputError("not a maps statistics file (a JSON object)", st_path)
+    mapping = mapping or st.get("mapping_dir")
+    features = features or st.get("features_h5")
+    if mapping is None or features is None:
+        raise InputError("give --mapping and --mapping-features (the maps' stats.json does "
+                         "not name them)", st_path)
+    return Path(mapping), Path(features)

@@ -1,4 +1,4 @@
-"""``placecam run`` and ``placecam demo``: the whole experiment, data to report."""
+"""``placecam run``, ``placecam demo`` and ``placecam report``: the whole experiment."""
 
 from __future__ import annotations
 
@@ -6,15 +6,20 @@ from pathlib import Path
 
 import typer
 
+from .options import out_dir
+
+PRESETS = ("tiny", "demo", "paper")
+
 
 def register(app: typer.Typer) -> None:
-    """Add ``run`` and ``demo`` to the app."""
+    """Add ``run``, ``demo`` and ``report`` to the app."""
     app.command("run")(run_cmd)
     app.command("demo")(demo_cmd)
+    app.command("report")(report_cmd)
 
 
-def _finish(exp: Path, report: Path) -> None:
-    from ..fileio import read_table
+def _finish(exp: Path, report: Path, conf) -> None:
+    from ..utils.fileio import read_table
 
     summary = exp / "eval" / "query" / "summary.md"
     if summary.exists():
@@ -23,7 +28,10 @@ def _finish(exp: Path, report: Path) -> None:
     f = exp / "eval" / "query" / "failures.csv"
     if f.exists():
         df = read_table(f)
-        typer.echo("Failed slices (recall below 30 / 50 / 70 % at 0.25 / 0.5 / 5 m):")
+        ev = conf.evaluate
+        typer.echo("Failed slices (recall below "
+                   + " / ".join(f"{100 * r:.0f}" for r in ev.failure_recall) + " % at "
+                   + " / ".join(f"{t:g}" for t, _ in ev.thresholds) + " m):")
         for pol in ("static", "dynamic"):
             x = df[df["policy"] == pol]
             typer.echo(f"  {pol:8s} " + "  ".join(
@@ -31,32 +39,47 @@ def _finish(exp: Path, report: Path) -> None:
     typer.echo(f"\nReport: {report}")
 
 
+def _run(conf, out: Path) -> None:
+    from .. import api
+
+    r = api.run_experiment(conf=conf, out=out_dir(out), echo=typer.echo)
+    _finish(r.exp_dir, r.report, conf)
+
+
 def run_cmd(
     config: Path = typer.Argument(..., help="Experiment configuration (TOML), or a preset name: tiny, demo, paper."),
-    out: Path = typer.Option(None, help="Experiment folder (default: experiments/<config name>)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Experiment folder (default: experiments/<config name>)."),
     workers: int = typer.Option(None, help="Worker processes (default: the configuration's)."),
 ) -> None:
     """Run an experiment: data -> features -> maps -> localize -> select -> evaluate -> report."""
     from ..config import load_config, preset
-    from ..pipeline import run_experiment
 
-    conf = preset(str(config)) if str(config) in ("tiny", "demo", "paper") and not config.exists() else load_config(config)
-    if workers:
+    is_preset = str(config) in PRESETS and not config.exists()
+    conf = preset(str(config)) if is_preset else load_config(config)
+    if workers is not None:
         conf.workers = workers
-    exp = out or Path("experiments") / config.stem
-    report = run_experiment(conf, exp, echo=typer.echo)
-    _finish(exp, report)
+        conf.__post_init__()
+    _run(conf, out or Path("experiments") / config.stem)
 
 
 def demo_cmd(
-    out: Path = typer.Option(Path("demo_out"), help="Experiment folder."),
+    out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Experiment folder."),
     workers: int = typer.Option(2, help="Worker processes."),
 ) -> None:
     """The demo: the synthetic 'demo' world end to end, printing the summary and the report's path."""
     from ..config import preset
-    from ..pipeline import run_experiment
 
     conf = preset("demo")
     conf.workers = workers
-    report = run_experiment(conf, out, echo=typer.echo)
-    _finish(out, report)
+    conf.__post_init__()
+    _run(conf, out)
+
+
+def report_cmd(
+    exp: Path = typer.Argument(..., help="Experiment folder (with run.json)."),
+    title: str = typer.Option(None, help="Report title (default: the experiment's name)."),
+) -> None:
+    """(Re)build the HTML report of an experiment folder."""
+    from .. import api
+
+    typer.echo(str(api.report(exp_dir=exp, title=title).path))

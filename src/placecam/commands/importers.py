@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from ..errors import InputError
+
 import_app = typer.Typer(
     name="import",
     help="Import a published dataset as kapture traverses.",
@@ -16,7 +18,7 @@ import_app = typer.Typer(
 def _cameras(text: str) -> tuple[str, ...]:
     cams = tuple(c.strip().upper() for c in text.split(",") if c.strip())
     if not cams:
-        raise typer.BadParameter("give at least one camera, e.g. FL,FR,SL,SR")
+        raise InputError("give at least one camera, e.g. FL,FR,SL,SR", "--cameras")
     return cams
 
 
@@ -26,12 +28,12 @@ def _origin_alt(text: str) -> float | None:
     try:
         return float(text)
     except ValueError:
-        raise typer.BadParameter("a height in metres or 'auto'") from None
+        raise InputError(f"a height in metres or 'auto', got {text!r}", "--origin-alt") from None
 
 
 def _choice(value: str, allowed: tuple[str, ...], opt: str) -> str:
     if value not in allowed:
-        raise typer.BadParameter(f"{opt} must be one of {', '.join(allowed)}, not {value!r}")
+        raise InputError(f"must be one of {', '.join(allowed)}, got {value!r}", opt)
     return value
 
 
@@ -106,7 +108,7 @@ def fordav_experiment(
     mapping: str = typer.Option("2017-08-04/V2", "--mapping", help="Mapping drive <date>/<vehicle>."),
     training: str = typer.Option("2017-08-04/V3", "--training", help="Training drive <date>/<vehicle>."),
     query: str = typer.Option("2017-10-26/V2", "--query", help="Query drive <date>/<vehicle>."),
-    query2: str = typer.Option("", "--query2", help="Optional second query drive (e.g. the 2022 one)."),
+    query_timegap: str = typer.Option("", "--query-timegap", help="Optional second query drive, years later (e.g. the 2022 one)."),
     calib_root: Path = typer.Option(None, "--calib-root", help="Folder with Calibration-<vehicle>/ (default: --root)."),
     slice_m: float = typer.Option(1000.0, "--slice-m", help="Slice length (m)."),
     max_gap_m: float = typer.Option(10.0, "--max-gap-m", help="A place is shared when every drive passes within this distance."),
@@ -123,25 +125,28 @@ def fordav_experiment(
     origin_alt: str = _OALT,
     skip_uncovered: bool = _SKIP,
     copy_mode: str = _COPY,
+    query2: str = typer.Option(None, "--query2", hidden=True),
 ) -> None:
     """The paper's data: logs 1-5, mapping/training/query drives cut to overlapping 1 km slices."""
     from ..importers.fordav import import_experiment
+    from .options import deprecated
 
+    query_timegap = deprecated(query_timegap or None, query2, "--query-timegap", "--query2") or ""
     cfg = _config(**locals())
 
     def drive(text: str, opt: str) -> tuple[str, str]:
         parts = [p for p in text.strip("/").split("/") if p]
         if len(parts) != 2:
-            raise typer.BadParameter(f"{opt} must be <date>/<vehicle>, e.g. 2017-08-04/V2")
+            raise InputError(f"must be <date>/<vehicle>, e.g. 2017-08-04/V2, got {text!r}", opt)
         return parts[0], parts[1]
 
     travs = {"mapping": drive(mapping, "--mapping"), "training": drive(training, "--training"), "query": drive(query, "--query")}
-    if query2:
-        travs["query_timegap"] = drive(query2, "--query2")  # the pipeline's name for it
+    if query_timegap:
+        travs["query_timegap"] = drive(query_timegap, "--query-timegap")
     try:
         nums = [int(x) for x in logs.split(",") if x.strip()]
     except ValueError:
-        raise typer.BadParameter("--logs takes numbers, e.g. 1,2,3,4,5") from None
+        raise InputError(f"takes numbers, e.g. 1,2,3,4,5, got {logs!r}", "--logs") from None
     summary = import_experiment(
         root, out, logs=nums, traverses=travs, cfg=cfg, slice_m=slice_m, max_gap_m=max_gap_m,
         calib_root=calib_root, logs_csv=logs_csv, force=force,

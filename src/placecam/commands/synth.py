@@ -15,9 +15,9 @@ def _parse_size(size: str | None) -> tuple[int, int] | None:
     try:
         w, h = (int(v) for v in size.lower().split("x"))
     except ValueError as exc:
-        raise InputError(f"--size must look like 640x480, got {size!r}") from exc
+        raise InputError(f"must look like 640x480, got {size!r}", "--size") from exc
     if not (64 <= w <= 4096 and 64 <= h <= 4096):
-        raise InputError(f"--size {size}: width and height must be within 64..4096")
+        raise InputError(f"width and height must be within 64..4096, got {size}", "--size")
     return w, h
 
 
@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("synth")
     def synth(
-        out: Path = typer.Option(..., "--out", help="Output folder (created; resumes if present)."),
+        out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; resumes if present)."),
         scenario: str = typer.Option("demo", "--scenario", help="tiny, demo or paper."),
         seed: int = typer.Option(0, "--seed", help="World and noise seed."),
         length_m: float = typer.Option(
@@ -45,22 +45,11 @@ def register(app: typer.Typer) -> None:
         ),
     ):
         """Render the synthetic route with the four-camera rig, one kapture dataset per traverse."""
-        from ..synth import SCENARIOS, generate
+        from .. import api
+        from .options import names, out_dir
 
-        if scenario not in SCENARIOS:
-            raise InputError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
-        names = [t.strip() for t in traverses.split(",") if t.strip()] if traverses else None
-        paths = generate(
-            out,
-            scenario=scenario,
-            seed=seed,
-            length_m=length_m,
-            size=_parse_size(size),
-            traverses=names,
-            progress=not no_progress,
-            gnss_sigma_m=gnss_sigma_m,
-            workers=workers,
-        )
-        for name, p in paths.items():
+        r = api.synth(out=out_dir(out), scenario=scenario, seed=seed, length_m=length_m,
+                      size=_parse_size(size), traverses=names(traverses, "--traverses"),
+                      progress=not no_progress, gnss_sigma_m=gnss_sigma_m, workers=workers)
+        for name, p in r.paths.items():
             typer.echo(f"{name}: {p}")
-        typer.echo(f"scene: {Path(out) / 'scene.json'}")

@@ -30,13 +30,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dataset import Camera, Frame, Traverse
+from ..data.dataset import Camera, Frame, Traverse
 from ..errors import InputError
-from ..fileio import write_json, write_table
-from ..geometry import Pose
+from ..utils.fileio import write_json, write_table
+from ..utils.geometry import Pose
 from . import fordav_calib as calib
 from .enu import geodetic_to_ned
-from .rosbag_io import concat_fixes, concat_poses, header_stamps, read_bag_cached
+from .rosbag_io import (
+    FixSeries,
+    PoseSeries,
+    concat_fixes,
+    concat_poses,
+    header_stamps,
+    read_bag_cached,
+)
 from .slices import Slice, crop_to_slices, logs_table, overlapping_slices
 from .trajectory import cumulative_distance, interpolate_poses, subsample_by_distance
 
@@ -251,6 +258,115 @@ def gnss_at(
     return out, h0
 
 
+def _load_cameras(
+    log_dir: Path, log_id: str, cameras: list[str], params: dict[str, np.ndarray], cfg: FordAVConfig
+) -> tuple[dict[str, dict[int, Path]], dict[str, Camera]]:
+    """Each camera's images by timestamp, and its PINHOLE model sized from its first image."""
+    images: dict[str, dict[int, Path]] = {}
+    cams: dict[str, Camera] = {}
+    for cam in cameras:
+        _, images[cam] = list_images(log_dir, log_id, cam, cfg)
+        first = images[cam][min(images[cam])]
+        w, h = image_size(first)
+        cams[cam] = Camera(cam, "PINHOLE", w, h, params[cam])
+    return images, cams
+
+
+def _synchronized_frames(
+    images: dict[str, dict[int, Path]], cameras: list[str], cfg: FordAVConfig, log_dir: Path
+) -> list[tuple[int, dict[str, Path]]]:
+    """The synchronized frames of a log; an error when there are none."""
+    frames_in = group_frames(images, cameras, cfg.sync_tol_us * 1000 // cfg.image_time_scale_ns)
+    if not frames_in:
+        raise InputError(
+            f"no {cameras[0]} image has a synchronized image of every camera ({', '.join(cameras)}) "
+            f"within {cfg.sync_tol_us} us", log_dir
+        )
+    return frames_in
+
+
+def _ground_truth_at(
+    t_img: np.ndarray, poses: PoseSeries, frames_in: list[tuple[int, dict[str, Path]]], cameras: list[str],
+    cfg: FordAVConfig, log_dir: Path,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``map_from_body`` (positions, quaternions) at the image times, and which are covered.
+
+    Frames outside the poses (or in a gap) are an error unless ``cfg.skip_uncovered``.
+    """
+    t_pose = poses.t_ns
+    pos, quat, covered = interpolate_poses(t_img, t_pose, poses.position, poses.qvec,
+                                           max_gap=cfg.max_pose_gap_s * 1e9)
+    if not covered.all():
+        bad = [frames_in[k] for k in np.flatnonzero(~covered)]
+        if not cfg.skip_uncovered:
+            ts, paths = bad[0]
+            raise InputError(
+                f"image time {ts} is outside the {cfg.pose_topic} poses "
+                f"({t_pose[0]}..{t_pose[-1]} ns, or in a gap > {cfg.max_pose_gap_s} s); "
+                f"{len(bad)} image(s) are; use --skip-uncovered to drop them",
+                paths[cameras[0]],
+            )
+        log.warning("%s: dropping %d frames without ground-truth pose coverage", log_dir, len(bad))
+    return pos, quat, covered
+
+
+def _gnss_priors(
+    read: list[tuple[PoseSeries, FixSeries | None]], t_ns: np.ndarray, gt_z: np.ndarray, cfg: FordAVConfig
+) -> tuple[np.ndarray, float | None, int]:
+    """GNSS priors at the selected frames, the origin height used, and the number of fixes."""
+    if not cfg.gps_topic:
+        return np.full((len(t_ns), 3), np.nan), None, 0
+    fixes = concat_fixes([r[1] for r in read])
+    gnss, h0 = gnss_at(t_ns, fixes, cfg, gt_z=gt_z)
+    return gnss, h0, len(fixes.t_ns)
+
+
+def _make_frames(
+    frames_in: list[tuple[int, dict[str, Path]]], sel: np.ndarray, pos: np.ndarray, quat: np.ndarray,
+    gnss: np.ndarray, cam_from_rig: dict[str, Pose], cfg: FordAVConfig,
+) -> tuple[list[Frame], dict[str, Path]]:
+    """The traverse frames of the selected synchronized frames, and their source images."""
+    cameras = list(cfg.cameras)
+    frames: list[Frame] = []
+    sources: dict[str, Path] = {}
+    for row, k in enumerate(sel):
+        ts, paths = frames_in[k]
+        map_from_body = Pose(quat[k], pos[k])
+        rel = {c: f"{c}/{ts}{cfg.image_ext}" for c in cameras}
+        for c in cameras:
+            sources[rel[c]] = paths[c]
+        g = gnss[row] if np.isfinite(gnss[row]).all() else None
+        frames.append(Frame(timestamp=ts, images=rel, rig_from_world=map_from_body.inverse(), gnss=g))
+    for f in frames:
+        f.cam_from_world = {c: cam_from_rig[c] * f.rig_from_world for c in cameras}
+    return frames, sources
+
+
+def _log_info(
+    log_dir: Path, log_id: str, bags: list[Path], calib_dir: Path, images: dict[str, dict[int, Path]],
+    frames_in: list[tuple[int, dict[str, Path]]], covered: np.ndarray, traverse: Traverse, h0: float | None,
+    n_fix: int,
+) -> dict:
+    """What was read from a log and how much of it was kept (``FordLog.info``)."""
+    s = cumulative_distance(traverse.frame_positions())
+    return {
+        "log_dir": str(log_dir),
+        "log_id": log_id,
+        "bags": [str(b) for b in bags],
+        "calibration": str(calib_dir),
+        "images_per_camera": {c: len(v) for c, v in images.items()},
+        "synchronized_frames": len(frames_in),
+        "covered_frames": int(covered.sum()),
+        "frames": len(traverse.frames),
+        "length_m": float(s[-1]) if len(s) else 0.0,
+        "gnss_fixes": n_fix,
+        "frames_with_gnss": int(sum(f.gnss is not None for f in traverse.frames)),
+        "origin_alt_m": h0,
+        "timestamp_unit": "microseconds",
+        "world_frame": "Ford map frame: north-east-down, origin at (origin_lat, origin_lon)",
+    }
+
+
 def load_log(
     log_dir: str | Path,
     cfg: FordAVConfig | None = None,
@@ -274,81 +390,21 @@ def load_log(
         calib_dir = calib.find_calibration_dir(calibration_candidates(log_dir, _vehicle_of(log_id)), cameras)
     calib_dir = Path(calib_dir)
     cam_from_rig, params = load_rig(calib_dir, cameras, cfg)
-
-    images: dict[str, dict[int, Path]] = {}
-    cams: dict[str, Camera] = {}
-    for cam in cameras:
-        _, images[cam] = list_images(log_dir, log_id, cam, cfg)
-        first = images[cam][min(images[cam])]
-        w, h = image_size(first)
-        cams[cam] = Camera(cam, "PINHOLE", w, h, params[cam])
-    frames_in = group_frames(images, cameras, cfg.sync_tol_us * 1000 // cfg.image_time_scale_ns)
-    if not frames_in:
-        raise InputError(
-            f"no {cameras[0]} image has a synchronized image of every camera ({', '.join(cameras)}) "
-            f"within {cfg.sync_tol_us} us", log_dir
-        )
+    images, cams = _load_cameras(log_dir, log_id, cameras, params, cfg)
+    frames_in = _synchronized_frames(images, cameras, cfg, log_dir)
 
     # ground truth: map_from_body at each image time (one pass over each bag, cached)
     read = [read_bag_cached(b, cfg.pose_topic, cfg.gps_topic, cfg.pose_clock, cfg.gps_clock, cache_dir) for b in bags]
-    poses = concat_poses([r[0] for r in read])
-    t_pose, p_pose, q_pose = poses.t_ns, poses.position, poses.qvec
     t_img = np.array([ts for ts, _ in frames_in], dtype=np.int64) * cfg.image_time_scale_ns
-    pos, quat, covered = interpolate_poses(t_img, t_pose, p_pose, q_pose, max_gap=cfg.max_pose_gap_s * 1e9)
-    if not covered.all():
-        bad = [frames_in[k] for k in np.flatnonzero(~covered)]
-        if not cfg.skip_uncovered:
-            ts, paths = bad[0]
-            raise InputError(
-                f"image time {ts} is outside the {cfg.pose_topic} poses "
-                f"({t_pose[0]}..{t_pose[-1]} ns, or in a gap > {cfg.max_pose_gap_s} s); "
-                f"{len(bad)} image(s) are; use --skip-uncovered to drop them",
-                paths[cameras[0]],
-            )
-        log.warning("%s: dropping %d frames without ground-truth pose coverage", log_dir, len(bad))
+    pos, quat, covered = _ground_truth_at(t_img, concat_poses([r[0] for r in read]), frames_in, cameras, cfg, log_dir)
     idx = np.flatnonzero(covered)
     sel = idx[subsample_by_distance(pos[idx], cfg.spacing_m)]
-
-    gnss = np.full((len(sel), 3), np.nan)
-    h0 = None
-    n_fix = 0
-    if cfg.gps_topic:
-        fixes = concat_fixes([r[1] for r in read])
-        n_fix = len(fixes.t_ns)
-        gnss, h0 = gnss_at(t_img[sel], fixes, cfg, gt_z=pos[sel, 2])
-
-    frames: list[Frame] = []
-    sources: dict[str, Path] = {}
-    for row, k in enumerate(sel):
-        ts, paths = frames_in[k]
-        map_from_body = Pose(quat[k], pos[k])
-        rel = {c: f"{c}/{ts}{cfg.image_ext}" for c in cameras}
-        for c in cameras:
-            sources[rel[c]] = paths[c]
-        g = gnss[row] if np.isfinite(gnss[row]).all() else None
-        frames.append(Frame(timestamp=ts, images=rel, rig_from_world=map_from_body.inverse(), gnss=g))
-    for f in frames:
-        f.cam_from_world = {c: cam_from_rig[c] * f.rig_from_world for c in cameras}
+    gnss, h0, n_fix = _gnss_priors(read, t_img[sel], pos[sel, 2], cfg)
+    frames, sources = _make_frames(frames_in, sel, pos, quat, gnss, cam_from_rig, cfg)
     traverse = Traverse(
         name=name or log_id, root=Path("."), cameras=cams, frames=frames, cam_from_rig=cam_from_rig, rig_id=RIG_ID
     )
-    s = cumulative_distance(traverse.frame_positions())
-    info = {
-        "log_dir": str(log_dir),
-        "log_id": log_id,
-        "bags": [str(b) for b in bags],
-        "calibration": str(calib_dir),
-        "images_per_camera": {c: len(images[c]) for c in cameras},
-        "synchronized_frames": len(frames_in),
-        "covered_frames": int(covered.sum()),
-        "frames": len(frames),
-        "length_m": float(s[-1]) if len(s) else 0.0,
-        "gnss_fixes": n_fix,
-        "frames_with_gnss": int(sum(f.gnss is not None for f in frames)),
-        "origin_alt_m": h0,
-        "timestamp_unit": "microseconds",
-        "world_frame": "Ford map frame: north-east-down, origin at (origin_lat, origin_lon)",
-    }
+    info = _log_info(log_dir, log_id, bags, calib_dir, images, frames_in, covered, traverse, h0, n_fix)
     return FordLog(traverse, sources, info)
 
 
@@ -426,7 +482,7 @@ def write_kapture(
     ``fordav_import.json`` (config and statistics) is written last: a killed import leaves no
     half-written file and resumes without re-copying images that are already there.
     """
-    from ..kapture_io import write_traverse
+    from ..data.kapture_io import write_traverse
 
     cfg = cfg or FordAVConfig()
     out = Path(out)
@@ -537,6 +593,129 @@ def slices_along(traverse: Traverse, slices: list[Slice], stamps: list[tuple[int
     return out
 
 
+@dataclass
+class _SliceParams:
+    """How an experiment's logs are cut into slices (see :func:`import_experiment`)."""
+
+    slice_m: float
+    max_gap_m: float
+    min_slice_m: float | None
+    slice_on: tuple[str, ...]
+
+
+def _experiment_request(
+    cfg: FordAVConfig, root: Path, logs: list[int], traverses: dict[str, tuple[str, str]], envs: dict[int, str],
+    sp: _SliceParams, calib_root: str | Path | None,
+) -> dict:
+    """What an experiment import was asked to do, as JSON would read it back."""
+    return json.loads(json.dumps({
+        "config": cfg.to_json(), "root": str(root), "logs": logs, "traverses": traverses, "envs": envs,
+        "slice_m": sp.slice_m, "max_gap_m": sp.max_gap_m, "min_slice_m": sp.min_slice_m,
+        "slice_on": list(sp.slice_on), "calib_root": str(calib_root) if calib_root else None,
+    }))
+
+
+def _previous_summary(done: Path, request: dict) -> dict | None:
+    """The summary of a finished experiment import made for ``request``, else None."""
+    if not done.is_file():
+        return None
+    try:
+        prev = json.loads(done.read_text(encoding="utf-8"))
+    except ValueError:
+        prev = {}
+    return prev["summary"] if prev.get("request") == request else None
+
+
+def _find_log_dir(root: Path, date: str, vehicle: str, n: int) -> Path:
+    """The folder of log ``n`` of a drive under ``root`` (the first pattern's when none exists)."""
+    cands = [root / pat.format(date=date, vehicle=vehicle, n=n) for pat in LOG_DIR_PATTERNS]
+    return next((c for c in cands if c.is_dir()), cands[0])
+
+
+def _load_experiment_log(
+    root: Path, out: Path, n: int, traverses: dict[str, tuple[str, str]], slice_on: tuple[str, ...],
+    cfg: FordAVConfig, calib_root: str | Path | None,
+) -> dict[str, FordLog]:
+    """Log ``n`` of every traverse; a drive missing outside ``slice_on`` is skipped (warned)."""
+    loaded: dict[str, FordLog] = {}
+    for trav, (date, vehicle) in traverses.items():
+        log_dir = _find_log_dir(root, date, vehicle, n)
+        if not log_dir.is_dir():
+            if trav not in slice_on:
+                log.warning("log %d has no %s drive (%s); skipped", n, trav, log_dir)
+                continue
+            raise InputError(f"log folder of the {trav} traverse (log {n}) not found", log_dir)
+        cands = calibration_candidates(log_dir, vehicle, Path(calib_root) if calib_root else root)
+        cdir = calib.find_calibration_dir(cands, list(cfg.cameras))
+        loaded[trav] = load_log(log_dir, cfg, calib_dir=cdir, name=f"{trav}-Log{n}", cache_dir=out / CACHE_DIR)
+        log.info("log %d %s: %d frames, %.0f m", n, trav, loaded[trav].info["frames"], loaded[trav].info["length_m"])
+    return loaded
+
+
+def _slice_experiment_log(
+    n: int, loaded: dict[str, FordLog], env: str, sp: _SliceParams
+) -> tuple[list[Slice], list[tuple[int, int]], dict[str, FordLog]]:
+    """Slices of one log (along its training traverse), their (first, last) training timestamps,
+    and every traverse of the log cropped to them."""
+    trs = {k: v.traverse for k, v in loaded.items()}
+    sl = overlapping_slices({k: t for k, t in trs.items() if k in sp.slice_on}, "training", slice_m=sp.slice_m,
+                            max_gap_m=sp.max_gap_m, min_slice_m=sp.min_slice_m)
+    for s in sl:
+        s.log, s.env = str(n), env
+    ref = trs["training"]
+    stamps = [(ref.frames[s.frame_start].timestamp, ref.frames[s.frame_end].timestamp) for s in sl]
+    cropped, _ = crop_to_slices(trs, sl, "training", max_gap_m=sp.max_gap_m)
+    return sl, stamps, {trav: _restrict(fl, cropped[trav]) for trav, fl in loaded.items()}
+
+
+def _log_summary(loaded: dict[str, FordLog], sl: list[Slice]) -> dict:
+    """The summary entry of one log: its slices, the kept length and each traverse's size."""
+    return {
+        "slices": len(sl),
+        "kept_m": float(sum(s.length_m for s in sl)),
+        **{t: {"frames": loaded[t].info["frames"], "length_m": loaded[t].info["length_m"]} for t in loaded},
+    }
+
+
+def _import_logs(
+    root: Path, out: Path, logs: list[int], traverses: dict[str, tuple[str, str]], envs: dict[int, str],
+    sp: _SliceParams, cfg: FordAVConfig, calib_root: str | Path | None,
+) -> tuple[dict[str, list[FordLog]], list[Slice], list[tuple[int, int]], dict[int, dict]]:
+    """Load and slice every log: the cropped logs per traverse, all slices, their (first, last)
+    training timestamps, and the summary entry of each log."""
+    per_trav: dict[str, list[FordLog]] = {k: [] for k in traverses}
+    all_slices: list[Slice] = []
+    stamps: list[tuple[int, int]] = []
+    per_log: dict[int, dict] = {}
+    for n in logs:
+        loaded = _load_experiment_log(root, out, n, traverses, sp.slice_on, cfg, calib_root)
+        sl, st, cropped = _slice_experiment_log(n, loaded, envs.get(n, ""), sp)
+        all_slices += sl
+        stamps += st
+        for trav, fl in cropped.items():
+            per_trav[trav].append(fl)
+        per_log[n] = _log_summary(loaded, sl)
+    return per_trav, all_slices, stamps, per_log
+
+
+def _write_experiment(
+    per_trav: dict[str, list[FordLog]], out: Path, cfg: FordAVConfig, all_slices: list[Slice],
+    stamps: list[tuple[int, int]], logs_path: Path,
+) -> dict:
+    """Write each joined traverse and the slice table; what was written, for the summary."""
+    written = {}
+    for trav, fls in per_trav.items():
+        if not fls:
+            log.warning("no log has a %s drive; nothing written for it", trav)
+            continue
+        joined = _concat(fls, trav)
+        written[trav] = str(write_kapture(joined, out / trav, cfg))
+    training = _concat(per_trav["training"], "training").traverse
+    final = slices_along(training, all_slices, stamps)
+    write_table(logs_table(final), logs_path)
+    return {"traverses": written, "logs_csv": str(logs_path), "slices": len(final)}
+
+
 def import_experiment(
     root: str | Path,
     out: str | Path,
@@ -571,70 +750,21 @@ def import_experiment(
     envs = {**PAPER_ENVS, **(envs or {})}
     if "training" not in traverses:
         raise ValueError("the traverses must include 'training' (slices are cut along it)")
-    request = json.loads(json.dumps({
-        "config": cfg.to_json(), "root": str(root), "logs": logs, "traverses": traverses, "envs": envs,
-        "slice_m": slice_m, "max_gap_m": max_gap_m, "min_slice_m": min_slice_m, "slice_on": list(slice_on),
-        "calib_root": str(calib_root) if calib_root else None,
-    }))
+    sp = _SliceParams(slice_m, max_gap_m, min_slice_m, slice_on)
+    request = _experiment_request(cfg, root, logs, traverses, envs, sp, calib_root)
     done = out / EXPERIMENT_MARKER
-    if not force and done.is_file():
-        try:
-            prev = json.loads(done.read_text(encoding="utf-8"))
-        except ValueError:
-            prev = {}
-        if prev.get("request") == request:
-            log.info("%s: already imported, skipping", out)
-            return prev["summary"]
+    prev = None if force else _previous_summary(done, request)
+    if prev is not None:
+        log.info("%s: already imported, skipping", out)
+        return prev
     if done.exists():
         done.unlink()
-    per_trav: dict[str, list[FordLog]] = {k: [] for k in traverses}
-    all_slices: list[Slice] = []
-    stamps: list[tuple[int, int]] = []
-    summary: dict = {"logs": {}}
-    for n in logs:
-        loaded: dict[str, FordLog] = {}
-        for trav, (date, vehicle) in traverses.items():
-            cands = [root / pat.format(date=date, vehicle=vehicle, n=n) for pat in LOG_DIR_PATTERNS]
-            log_dir = next((c for c in cands if c.is_dir()), cands[0])
-            if not log_dir.is_dir():
-                if trav not in slice_on:
-                    log.warning("log %d has no %s drive (%s); skipped", n, trav, log_dir)
-                    continue
-                raise InputError(f"log folder of the {trav} traverse (log {n}) not found", log_dir)
-            cands = calibration_candidates(log_dir, vehicle, Path(calib_root) if calib_root else root)
-            cdir = calib.find_calibration_dir(cands, list(cfg.cameras))
-            loaded[trav] = load_log(log_dir, cfg, calib_dir=cdir, name=f"{trav}-Log{n}", cache_dir=out / CACHE_DIR)
-            log.info("log %d %s: %d frames, %.0f m", n, trav, loaded[trav].info["frames"], loaded[trav].info["length_m"])
-        trs = {k: v.traverse for k, v in loaded.items()}
-        sl = overlapping_slices({k: t for k, t in trs.items() if k in slice_on}, "training", slice_m=slice_m, max_gap_m=max_gap_m, min_slice_m=min_slice_m)
-        for s in sl:
-            s.log, s.env = str(n), envs.get(n, "")
-        ref = trs["training"]
-        for s in sl:
-            stamps.append((ref.frames[s.frame_start].timestamp, ref.frames[s.frame_end].timestamp))
-        all_slices += sl
-        cropped, _ = crop_to_slices(trs, sl, "training", max_gap_m=max_gap_m)
-        for trav, fl in loaded.items():
-            per_trav[trav].append(_restrict(fl, cropped[trav]))
-        summary["logs"][n] = {
-            "slices": len(sl),
-            "kept_m": float(sum(s.length_m for s in sl)),
-            **{t: {"frames": loaded[t].info["frames"], "length_m": loaded[t].info["length_m"]} for t in loaded},
-        }
+    per_trav, all_slices, stamps, per_log = _import_logs(root, out, logs, traverses, envs, sp, cfg, calib_root)
+    summary: dict = {"logs": per_log}
     if not all_slices:
         raise InputError("no stretch where all traverses overlap; check the logs and --max-gap-m", root)
-    written = {}
-    for trav, fls in per_trav.items():
-        if not fls:
-            log.warning("no log has a %s drive; nothing written for it", trav)
-            continue
-        joined = _concat(fls, trav)
-        written[trav] = str(write_kapture(joined, out / trav, cfg))
-    training = _concat(per_trav["training"], "training").traverse
-    final = slices_along(training, all_slices, stamps)
     logs_path = Path(logs_csv) if logs_csv else out / "logs.csv"
-    write_table(logs_table(final), logs_path)
-    summary.update({"traverses": written, "logs_csv": str(logs_path), "slices": len(final)})
+    summary.update(_write_experiment(per_trav, out, cfg, all_slices, stamps, logs_path))
     summary = json.loads(json.dumps(summary))
     write_json(done, {"request": request, "summary": summary})
     return summary

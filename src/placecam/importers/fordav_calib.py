@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import Pose
+from ..utils.geometry import Pose
 
 # placecam camera name -> Ford's camera name in the calibration file names
 FORD_CAMERA_NAMES = {

@@ -21,9 +21,9 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from ..dataset import Traverse
+from ..data.dataset import Traverse
 from ..errors import InputError
-from ..fileio import write_table
+from ..utils.fileio import write_table
 from .trajectory import cumulative_distance
 
 LOGS_COLUMNS = ["log", "env", "s_start_m", "s_end_m"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..places import route_arclength as cumulative_distance  # one arc length for the project
+from ..utils.geometry import route_arclength as cumulative_distance  # one arc length
 
 
 def interpolate_poses(

@@ -12,8 +12,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..evaluate import Evaluation, threshold_label  # noqa: E402
-from ..policies import POLICY_NAMES  # noqa: E402
-from ..selection import Selection  # noqa: E402
+from ..selection.policies import POLICY_NAMES  # noqa: E402
+from ..selection.table import Selection  # noqa: E402
 
 CAMERA_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 OK_COLOUR, FAIL_COLOUR = "#4c72b0", "#d62728"
@@ -113,7 +113,7 @@ def plot_route_map(ev: Evaluation, sel: Selection, path: Path, policy: str = "dy
         m = chosen[owner] == c if len(chosen) else np.zeros(len(s), bool)
         if not m.any():
             continue
-        ax.scatter(route.xyz[m, 0], route.xyz[m, 1], s=4, color=CAMERA_COLOURS[j % 7], label=c)
+        ax.scatter(route.xyz[m, 0], route.xyz[m, 1], s=4, color=CAMERA_COLOURS[j % len(CAMERA_COLOURS)], label=c)
     sl = ev.slices[(ev.slices["policy"] == policy)]
     first = True
     for r in sl[sl["failed_0"]].itertuples():

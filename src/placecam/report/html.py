@@ -15,9 +15,9 @@ import numpy as np
 import pandas as pd
 
 from ..evaluate import Evaluation
-from ..fileio import write_text
-from ..policies import POLICY_NAMES
-from ..selection import Selection
+from ..selection.policies import POLICY_NAMES
+from ..selection.table import Selection
+from ..utils.fileio import write_text
 from . import figures
 from .paper import failures_side_by_side, table1_side_by_side, table2_side_by_side
 
@@ -34,6 +34,9 @@ details{margin:.5em 0}summary{cursor:pointer;color:#345}.best{background:#e6f2e6
 .kpi{display:inline-block;border:1px solid #ddd;border-radius:6px;padding:.5em 1em;margin:.3em;
 background:#fafafa}.kpi b{font-size:1.3em}
 """
+
+# The paper's tightest tolerance (its Table I's first column), beside our first one.
+PAPER_TOLERANCE_M = 0.25
 
 
 def _img(path: Path | None, alt: str) -> str:
@@ -105,6 +108,133 @@ def _kpis(ev: Evaluation) -> str:
     return "".join(out)
 
 
+def _place_phrase(selection: Selection) -> str:
+    """How long a place is, as configured (e.g. ``40 m place``)."""
+    pc = selection.config.places
+    if pc.mode == "frames":
+        return f"{pc.length_frames}-frame place"
+    return f"{pc.length_m:g} m place"
+
+
+def _intro(title: str, selection: Selection) -> list[str]:
+    """The page title and the one-paragraph description of the method."""
+    return [f"<h1>{html.escape(title)}</h1>",
+            f'<p class="note">Generated {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by placecam. '
+            "Place-specific camera selection (Hausler et al., RA-L 2022): "
+            f"per {_place_phrase(selection)}, the camera with "
+            "the lowest expected cost c(x) = min(x, x<sub>max</sub>)<sup>p</sup> of its training "
+            "translation errors under a Gaussian KDE.</p>"]
+
+
+def _table1_paper_heading(ev: Evaluation) -> str:
+    """Heading of the Table I comparison: our first tolerance against the paper's 0.25 m."""
+    ours = ev.conf.thresholds[0][0] if ev.conf.thresholds else PAPER_TOLERANCE_M
+    if np.isclose(ours, PAPER_TOLERANCE_M):
+        what = f"recall at {PAPER_TOLERANCE_M:g} m, ours / paper"
+    else:
+        what = f"recall, ours at {ours:g} m / paper at {PAPER_TOLERANCE_M:g} m"
+    return f"<h3>Beside the paper (Ford AV, Table I): {what}</h3>"
+
+
+def _table1_section(ev: Evaluation, main_name: str) -> list[str]:
+    """Table I (recall per log) of the main traverse, and the paper's beside it."""
+    parts = [f"<h2>Table I: recall (%) per log, traverse <code>{main_name}</code></h2>",
+             _summary_table(ev),
+             '<p class="note">Best non-oracle value per column shaded. Oracle rows are upper bounds '
+             "chosen in hindsight, not deployable policies.</p>"]
+    side = table1_side_by_side(ev)
+    if len(side):
+        parts.append(_table1_paper_heading(ev))
+        cell = side.assign(v=[f"{a:.1f} / {b:.1f}" for a, b in zip(side["ours_r025"], side["paper_r025"])])
+        piv = cell.pivot(index="method", columns="env", values="v").reindex(list(dict.fromkeys(side["method"])))
+        piv = piv[list(dict.fromkeys(side["env"]))]
+        parts.append(_table(piv, index=True))
+        parts.append("<details><summary>all three tolerances</summary>" + _table(side) + "</details>")
+        parts.append('<p class="note">Our logs are synthetic stand-ins matched to the paper\'s by '
+                     "environment type; the numbers are not expected to be equal, only comparable in shape.</p>")
+    return parts
+
+
+def _failures_section(ev: Evaluation) -> list[str]:
+    """Failed slices per policy and tolerance, and the paper's beside them."""
+    parts = ["<h2>Failed slices</h2>", _failures_table(ev)]
+    fs = failures_side_by_side(ev)
+    if len(fs):
+        parts.append("<h3>Beside the paper</h3>" + _table(fs))
+    return parts
+
+
+def _table2_sections(evaluations: dict[str, Evaluation], main_name: str) -> list[str]:
+    """Table II (and the paper's) for every traverse other than the main one."""
+    parts = []
+    for name, e in evaluations.items():
+        if name == main_name:
+            continue
+        parts.append(f"<h2>Table II: traverse <code>{html.escape(name)}</code></h2>")
+        parts.append(_summary_table(e))
+        t2 = table2_side_by_side(e)
+        if len(t2):
+            parts.append("<h3>Beside the paper (five-year gap, Table II)</h3>" + _table(t2))
+    return parts
+
+
+def _figures_section(ev: Evaluation, selection: Selection, fig_dir: Path, query=None) -> list[str]:
+    """Figures 3-6 and the route map, written to ``fig_dir`` and embedded."""
+    parts = ["<h2>Recall per slice (Figures 3 and 4)</h2>"]
+    for pol in ("static", "dynamic"):
+        if pol in set(ev.slices["policy"]):
+            p = figures.plot_slice_recall(ev, pol, fig_dir / f"slices_{pol}.png")
+            parts.append(_img(p, f"slices {pol}"))
+    sid = figures.pick_slice(ev)
+    parts.append(f"<h2>Camera per place in slice {sid} (Figure 5)</h2>")
+    parts.append(_img(figures.plot_place_choices(ev, selection, sid, fig_dir / "place_choices.png"),
+                      "place choices"))
+    if query is not None:
+        parts.append("<h2>Where the dynamic camera differs from the static one (Figure 6)</h2>")
+        p = figures.plot_image_pairs(ev, selection, query, fig_dir / "image_pairs.png")
+        parts.append(_img(p, "image pairs"))
+    parts.append("<h2>Route map</h2>")
+    parts.append(_img(figures.plot_route_map(ev, selection, fig_dir / "route_map.png"), "route map"))
+    return parts
+
+
+def _compute_section(ev: Evaluation) -> list[str]:
+    """Cameras localized and seconds per frame of each policy."""
+    comp = ev.compute[["name", "cameras_per_frame", "seconds_per_frame", "frames"]].copy()
+    comp["seconds_per_frame"] = comp["seconds_per_frame"].map(lambda v: f"{v:.3f}")
+    comp["cameras_per_frame"] = comp["cameras_per_frame"].map(lambda v: f"{v:.2f}")
+    return ["<h2>Compute cost per policy</h2>", _table(comp),
+            '<p class="note">Seconds per frame add the localization runtimes (<code>runtime_s</code>) of '
+            "the cameras a policy must localize (all of them for query-time selection and GPnP). "
+            "When features were extracted beforehand for the whole traverse, as <code>placecam run</code> "
+            "does, these runtimes cover retrieval, matching and PnP but not SIFT extraction.</p>"]
+
+
+def _selection_section(selection: Selection) -> list[str]:
+    """How many places chose each camera, and how many fell back."""
+    sel_t = selection.table
+    counts = sel_t["chosen_camera"].value_counts().reindex(selection.cameras, fill_value=0)
+    return ["<h2>Selection</h2>",
+            f"<p>{len(sel_t)} places; chosen: " + ", ".join(f"{c} {n}" for c, n in counts.items())
+            + f"; {int(sel_t['fallback'].sum())} fell back to their slice's static camera.</p>"]
+
+
+def _run_sections(map_stats: dict | None, run_info: dict | None) -> list[str]:
+    """The map statistics and the run's stages, where given."""
+    parts = []
+    if map_stats:
+        parts.append("<h2>Maps</h2>")
+        parts.append(_table(pd.DataFrame.from_dict(map_stats, orient="index"), index=True))
+    stages = (run_info or {}).get("stages", {})
+    if stages:
+        parts.append("<h2>Run</h2>")
+        parts.append(_table(pd.DataFrame(
+            [{"stage": k, "seconds (when it ran)": v.get("seconds", np.nan),
+              "up to date this run": v.get("skipped", False)}
+             for k, v in stages.items()])))
+    return parts
+
+
 def build_report(
     exp_dir: str | Path,
     evaluations: dict[str, Evaluation],
@@ -117,91 +247,16 @@ def build_report(
 ) -> Path:
     """Write ``report.html`` and its figures (``eval/*.png``) into ``exp_dir``."""
     exp = Path(exp_dir)
-    fig_dir = exp / "eval"
     query_datasets = query_datasets or {}
-    parts = [f"<h1>{html.escape(title)}</h1>",
-             f'<p class="note">Generated {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by placecam. '
-             "Place-specific camera selection (Hausler et al., RA-L 2022): per 40 m place, the camera with "
-             "the lowest expected cost c(x) = min(x, x<sub>max</sub>)<sup>p</sup> of its training "
-             "translation errors under a Gaussian KDE.</p>"]
     main_name = "query" if "query" in evaluations else next(iter(evaluations))
     ev = evaluations[main_name]
-    parts.append(_kpis(ev))
-
-    parts.append(f"<h2>Table I: recall (%) per log, traverse <code>{main_name}</code></h2>")
-    parts.append(_summary_table(ev))
-    parts.append('<p class="note">Best non-oracle value per column shaded. Oracle rows are upper bounds '
-                 "chosen in hindsight, not deployable policies.</p>")
-    side = table1_side_by_side(ev)
-    if len(side):
-        parts.append("<h3>Beside the paper (Ford AV, Table I): recall at 0.25 m, ours / paper</h3>")
-        cell = side.assign(v=[f"{a:.1f} / {b:.1f}" for a, b in zip(side["ours_r025"], side["paper_r025"])])
-        piv = cell.pivot(index="method", columns="env", values="v").reindex(list(dict.fromkeys(side["method"])))
-        piv = piv[list(dict.fromkeys(side["env"]))]
-        parts.append(_table(piv, index=True))
-        parts.append("<details><summary>all three tolerances</summary>" + _table(side) + "</details>")
-        parts.append('<p class="note">Our logs are synthetic stand-ins matched to the paper\'s by '
-                     "environment type; the numbers are not expected to be equal, only comparable in shape.</p>")
-    parts.append("<h2>Failed slices</h2>")
-    parts.append(_failures_table(ev))
-    fs = failures_side_by_side(ev)
-    if len(fs):
-        parts.append("<h3>Beside the paper</h3>" + _table(fs))
-
-    for name, e in evaluations.items():
-        if name == main_name:
-            continue
-        parts.append(f"<h2>Table II: traverse <code>{html.escape(name)}</code></h2>")
-        parts.append(_summary_table(e))
-        t2 = table2_side_by_side(e)
-        if len(t2):
-            parts.append("<h3>Beside the paper (five-year gap, Table II)</h3>" + _table(t2))
-
-    parts.append("<h2>Recall per slice (Figures 3 and 4)</h2>")
-    for pol in ("static", "dynamic"):
-        if pol in set(ev.slices["policy"]):
-            p = figures.plot_slice_recall(ev, pol, fig_dir / f"slices_{pol}.png")
-            parts.append(_img(p, f"slices {pol}"))
-
-    sid = figures.pick_slice(ev)
-    parts.append(f"<h2>Camera per place in slice {sid} (Figure 5)</h2>")
-    parts.append(_img(figures.plot_place_choices(ev, selection, sid, fig_dir / "place_choices.png"),
-                      "place choices"))
-    if main_name in query_datasets:
-        parts.append("<h2>Where the dynamic camera differs from the static one (Figure 6)</h2>")
-        p = figures.plot_image_pairs(ev, selection, query_datasets[main_name], fig_dir / "image_pairs.png")
-        parts.append(_img(p, "image pairs"))
-    parts.append("<h2>Route map</h2>")
-    parts.append(_img(figures.plot_route_map(ev, selection, fig_dir / "route_map.png"), "route map"))
-
+    parts = [*_intro(title, selection), _kpis(ev), *_table1_section(ev, main_name), *_failures_section(ev),
+             *_table2_sections(evaluations, main_name),
+             *_figures_section(ev, selection, exp / "eval", query_datasets.get(main_name))]
     if ablation is not None and len(ablation):
         parts.append("<h2>Ablation: cost exponent, bandwidth, ceiling (dynamic policy)</h2>")
         parts.append(_table(ablation))
-    parts.append("<h2>Compute cost per policy</h2>")
-    comp = ev.compute[["name", "cameras_per_frame", "seconds_per_frame", "frames"]].copy()
-    comp["seconds_per_frame"] = comp["seconds_per_frame"].map(lambda v: f"{v:.3f}")
-    comp["cameras_per_frame"] = comp["cameras_per_frame"].map(lambda v: f"{v:.2f}")
-    parts.append(_table(comp))
-    parts.append('<p class="note">Seconds per frame add the localization runtimes (<code>runtime_s</code>) of '
-                 "the cameras a policy must localize (all of them for query-time selection and GPnP). "
-                 "When features were extracted beforehand for the whole traverse, as <code>placecam run</code> "
-                 "does, these runtimes cover retrieval, matching and PnP but not SIFT extraction.</p>")
-    sel_t = selection.table
-    parts.append("<h2>Selection</h2>")
-    counts = sel_t["chosen_camera"].value_counts().reindex(selection.cameras, fill_value=0)
-    parts.append(f"<p>{len(sel_t)} places; chosen: " + ", ".join(f"{c} {n}" for c, n in counts.items())
-                 + f"; {int(sel_t['fallback'].sum())} fell back to their slice's static camera.</p>")
-    if map_stats:
-        parts.append("<h2>Maps</h2>")
-        parts.append(_table(pd.DataFrame.from_dict(map_stats, orient="index"), index=True))
-    if run_info:
-        stages = run_info.get("stages", {})
-        if stages:
-            parts.append("<h2>Run</h2>")
-            parts.append(_table(pd.DataFrame(
-                [{"stage": k, "seconds (when it ran)": v.get("seconds", np.nan),
-                  "up to date this run": v.get("skipped", False)}
-                 for k, v in stages.items()])))
+    parts += [*_compute_section(ev), *_selection_section(selection), *_run_sections(map_stats, run_info)]
     body = "\n".join(parts)
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
             f"<style>{CSS}</style></head><body>{body}</body></html>")

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 
 from ..evaluate import Evaluation
-from ..policies import POLICY_NAMES
+from ..selection.policies import POLICY_NAMES
 
 PAPER_POLICIES = ["random", "static", "num3d", "inliers", "inlier_ratio", "gpnp", "dynamic"]
 

@@ -14,8 +14,12 @@ Modules: ``textures`` (procedural texture layers), ``environments`` (the five ty
 (cameras and calibration), ``conditions`` (lighting, season, weather, sensor), ``traverses``
 (trajectories, GNSS, traffic), ``render`` (the rasterizer), ``writer`` (``generate``),
 ``render_frames`` (frames to JPEG files, in renderer processes), ``scenarios`` (tiny, demo,
-paper), ``contact`` (contact sheet), ``check`` (localizability and difficulty calibration, run
-through the pipeline's own features, mapping and localization stages).
+paper), ``contact`` (contact sheet).
+
+The world's difficulty calibration (localizability, measured through the pipeline's own
+features, mapping and localization stages) is :mod:`placecam.calibration`, outside this
+package: synth imports nothing from the rest of placecam but ``placecam.data``,
+``placecam.utils`` and ``placecam.errors``.
 """
 
 from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario

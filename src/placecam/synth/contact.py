@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kapture_io import read_traverse
+from ..data.kapture_io import read_traverse
 from .rig import CAMERA_NAMES
 
 
@@ -21,12 +21,12 @@ def contact_sheet(
     """Write a grid PNG: rows = (log, place), columns = FL FR SL SR."""
     from PIL import Image, ImageDraw, ImageFont
 
-    from .check import _route_s
+    from .writer import planned_route_s
 
     out_dir = Path(out_dir)
     scene = json.loads((out_dir / "scene.json").read_text())
     trav = read_traverse(out_dir / traverse)
-    s = _route_s(out_dir, scene, traverse, len(trav.frames))
+    s = planned_route_s(out_dir, scene, traverse, len(trav.frames))
     tw, th = thumb
     label_w = 110
     rows = []

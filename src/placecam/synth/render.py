@@ -353,15 +353,24 @@ class Renderer:
         chunk culling); ``cond``: lighting and sensor parameters (see ``conditions``);
         ``blur_cam``: how far a static point moves in camera coordinates during the exposure.
         """
-        import moderngl
-
-        ctx = self.ctx
-        size = (float(self.width), float(self.height))
         K = tuple(float(v) for v in K)
+        scene_values = self._scene_uniforms(R, t, K, cond)
+        for p in self.progs.values():
+            p.set(scene_values)
+        self._draw_scene(s_along, s_behind, s_ahead)
+        self._draw_sky(R, K, scene_values["sun"], cond)
+        return self._sensor_pass(K, cond, blur_cam, seed)
+
+    def _size(self) -> tuple[float, float]:
+        """The image size (width, height) as the shaders take it."""
+        return (float(self.width), float(self.height))
+
+    def _scene_uniforms(self, R: np.ndarray, t: np.ndarray, K: tuple, cond: dict) -> dict:
+        """The uniforms of every scene program for the camera (R, t, K) and ``cond``."""
         scene_values = {
             "t": tuple(float(v) for v in t),
             "K": K,
-            "size": size,
+            "size": self._size(),
             "near": self.near,
             "far": self.far,
             "sun": tuple(float(v) for v in cond["sun"]),
@@ -376,8 +385,14 @@ class Renderer:
             **{n: float(cond.get(n, 0.0)) for n in ("sway", "sway_phase")},
         }
         scene_values["R"] = np.asarray(R, np.float32).T.tobytes()  # GLSL is column-major
-        for p in self.progs.values():
-            p.set(scene_values)
+        return scene_values
+
+    def _draw_scene(self, s_along: float, s_behind: float, s_ahead: float) -> None:
+        """The scene pass's surfaces, into the colour and depth textures: the chunks from
+        ``s_behind`` behind the camera to ``s_ahead`` ahead, the moving objects, the ground."""
+        import moderngl
+
+        ctx = self.ctx
         self.fbo.use()
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE)
@@ -401,23 +416,32 @@ class Renderer:
             if b.kind.alpha:
                 b.draw_chunks(k0, k1)
                 b.draw_ground()
-        # the sky, at the far plane: shaded only where no surface was drawn
+
+    def _draw_sky(self, R: np.ndarray, K: tuple, sun: tuple, cond: dict) -> None:
+        """The sky, at the far plane: shaded only where no surface was drawn."""
+        import moderngl
+
         self.sky.set(
             {
                 "Rt": np.asarray(R, np.float32).tobytes(),  # column-major of R^T is R's rows
                 "K": K,
-                "size": size,
-                "sun": scene_values["sun"],
+                "size": self._size(),
+                "sun": sun,
                 "sky_zenith": tuple(float(v) for v in cond["sky_zenith"]),
                 "sky_horizon": tuple(float(v) for v in cond["sky_horizon"]),
             },
         )
-        ctx.depth_func = "<="
+        self.ctx.depth_func = "<="
         self.sky_vao.render(moderngl.TRIANGLES, vertices=3)
-        ctx.depth_func = "<"
-        # sensor pass
+        self.ctx.depth_func = "<"
+
+    def _sensor_pass(self, K: tuple, cond: dict, blur_cam: np.ndarray, seed: int) -> np.ndarray:
+        """What the camera records of the scene pass (motion blur, exposure, contrast,
+        vignetting, noise at a ``seed``-drawn offset), read back as [H x W x 3] uint8."""
+        import moderngl
+
         self.out.use()
-        ctx.disable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.DEPTH_TEST)
         self.color.use(1)
         self.depth.use(2)
         self.noise_tex.use(3)
@@ -428,7 +452,7 @@ class Renderer:
                 "depth": 2,
                 "noise": 3,
                 "K": K,
-                "size": size,
+                "size": self._size(),
                 "near": self.near,
                 "far": self.far,
                 "blur": tuple(float(v) for v in blur_cam),

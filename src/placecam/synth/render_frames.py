@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlacecamError
-from ..fileio import atomic_write
+from ..utils.fileio import atomic_write
 from .conditions import (
     CAMERA_GAIN_SIGMA,
     CONDITIONS,
@@ -173,7 +173,7 @@ class FramePool:
             self._start()
 
     def _start(self) -> None:
-        from ..parallel import process_pool
+        from ..utils.parallel import process_pool
 
         # the cores shared out: one rasterizer thread per worker when workers = cores
         threads = max(1, default_workers() // self.workers)

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..dataset import Camera
-from ..geometry import Pose
+from ..data.dataset import Camera
+from ..utils.geometry import Pose
 
 RIG_ID = "rig"
 RIG_HEIGHT_M = 1.6

@@ -9,6 +9,7 @@ facades re-clad, some trees felled. The layout records where each effect is, for
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,68 @@ class Log:
     s1: float
 
 
+def find_log(logs: list[Log], s) -> Log:
+    """The log at route position ``s``: the first that ends beyond it, else the last (the
+    route's margins before the first log and after the last belong to those logs)."""
+    for lg in logs:
+        if s < lg.s1:
+            return lg
+    return logs[-1]
+
+
+def _max_curvature(logs: list[Log], sv: np.ndarray) -> np.ndarray:
+    """The largest curvature the route may have at each position of ``sv``."""
+    out = np.empty_like(sv)
+    for i, v in enumerate(sv):
+        out[i] = ENVIRONMENTS[find_log(logs, v).env].max_curvature
+    return out
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """One roadside segment being laid out, and the generator that lays it out."""
+
+    rng: np.random.Generator
+    env: Environment
+    kind: str
+    side: int  # +1 left of the route, -1 right
+    s0: float
+    s1: float
+
+    @property
+    def sd(self) -> str:
+        """The side's name, as objects record it."""
+        return "left" if self.side > 0 else "right"
+
+    @property
+    def edge(self) -> float:
+        """Distance of the property line from the centre."""
+        return self.env.half_road + self.env.sidewalk
+
+
+# the method of ``World`` that fills each kind of segment; "field" has none (bare ground)
+_FILL_METHODS = {
+    "facade": "_fill_facade",
+    "repetitive": "_fill_repetitive",
+    "blank": "_fill_wall",
+    "sound_wall": "_fill_wall",
+    "lot": "_fill_lot",
+    "parking": "_fill_lot",
+    "trees": "_fill_trees",
+    "lawn_trees": "_fill_trees",
+    "dense_trees": "_fill_trees",
+    "campus": "_fill_campus",
+    "houses": "_fill_houses",
+    "hedge": "_fill_hedge",
+    "hangar": "_fill_hangar",
+    "billboards": "_fill_billboards",
+    "fence_field": "_fill_fence_field",
+    "sign_field": "_fill_sign_field",
+}
+# open kinds that get, half the time, a sparse row of trees 30-60 m beyond the property line
+_FAR_TREE_KINDS = ("field", "fence_field", "sign_field", "billboards")
+
+
 @dataclass
 class World:
     seed: int
@@ -67,22 +130,12 @@ class World:
         return self.logs[-1].s1
 
     def env_at(self, s) -> list[Environment]:
-        s = np.atleast_1d(s)
-        out = []
-        for v in s:
-            env = self.logs[-1].env
-            for lg in self.logs:
-                if v < lg.s1:
-                    env = lg.env
-                    break
-            out.append(ENVIRONMENTS[env])
-        return out
+        """The environment at each route position of ``s`` (a number or an array)."""
+        return [ENVIRONMENTS[find_log(self.logs, v).env] for v in np.atleast_1d(s)]
 
     def log_at(self, s: float) -> Log:
-        for lg in self.logs:
-            if s < lg.s1:
-                return lg
-        return self.logs[-1]
+        """The log at route position ``s``."""
+        return find_log(self.logs, s)
 
     # ------------------------------------------------------------------ layout
     @classmethod
@@ -94,18 +147,7 @@ class World:
             lg.append(Log(name, env, s, s + float(length)))
             s += float(length)
         total = s
-
-        def kappa_max(sv):
-            out = np.empty_like(sv)
-            for i, v in enumerate(sv):
-                log = lg[-1]
-                for cand in lg:
-                    if v < cand.s1:
-                        log = cand
-                        break
-                out[i] = ENVIRONMENTS[log.env].max_curvature
-            return out
-
+        kappa_max = functools.partial(_max_curvature, lg)
         route = Route.generate(rng, -MARGIN_BEFORE, total + MARGIN_AFTER, kappa_max)
         world = cls(seed=seed, logs=lg, route=route)
         world._layout(np.random.default_rng([seed, 2]), layout_overrides or {})
@@ -166,230 +208,293 @@ class World:
             yield s, env
             s += spacing * rng.uniform(*jitter)
 
-    def _fill(self, rng, env: Environment, kind: str, side: int, s0: float, s1: float):
-        edge = env.half_road + env.sidewalk  # distance of the property line from the centre
-        sd = "left" if side > 0 else "right"
+    def _fill(self, rng, env: Environment, kind: str, side: int, s0: float, s1: float) -> None:
+        """Place the objects of one roadside segment of ``kind`` on ``side`` (+1 left, -1
+        right) between ``s0`` and ``s1``, then its far trees and parked trucks."""
+        seg = _Segment(rng, env, kind, side, s0, s1)
+        method = _FILL_METHODS.get(kind)  # "field": nothing but ground (and distant scenery)
+        if method is not None:
+            getattr(self, method)(seg)
+        if kind in _FAR_TREE_KINDS and rng.random() < 0.5:
+            self._trees(seg, s0, s1, seg.edge + 30, seg.edge + 60, 25.0)
+        self._parked_trucks(seg)
 
-        def building(
-            layer, a, b, dnear, depth, h, shop=False, tint=None, alt=True, shop_layer="shopfront"
-        ):
-            changed = alt and rng.random() < 0.3
+    # the pieces the segments are built from
+    def _building(
+        self,
+        seg: _Segment,
+        layer: str,
+        a: float,
+        b: float,
+        dnear: float,
+        depth: float,
+        h: float,
+        shop: bool = False,
+        tint: tuple | None = None,
+        alt: bool = True,
+        shop_layer: str = "shopfront",
+    ) -> None:
+        """A box building from ``a`` to ``b`` along the route, ``dnear`` to ``dnear + depth``
+        from the centre; with ``alt``, re-clad in the time-gap epoch with probability 0.3."""
+        rng = seg.rng
+        changed = alt and rng.random() < 0.3
+        self._add(
+            kind="building",
+            side=seg.sd,
+            s0=a,
+            s1=b,
+            dnear=dnear,
+            depth=depth,
+            h=h,
+            layer=layer,
+            u=float(rng.uniform(0, 1)),
+            v=float(rng.uniform(0, 1)),
+            tint=tint or tuple(rng.uniform(0.85, 1.15, 3)),
+            shop=shop,
+            shop_layer=shop_layer,
+            shop_u=float(rng.uniform(0, 1)),
+            changed=bool(changed),
+            alt_layer=FACADE_LAYERS[int(rng.integers(len(FACADE_LAYERS)))],
+            alt_u=float(rng.uniform(0, 1)),
+        )
+
+    def _tree(self, seg: _Segment, s, d, trunk: float, crown: float) -> None:
+        """A tree at (``s``, ``d``); its tint, rotation, felling and autumn colour drawn here
+        (after the position and size, which the caller draws)."""
+        rng = seg.rng
+        self._add(
+            kind="tree",
+            side=seg.sd,
+            s=s,
+            d=d,
+            trunk=trunk,
+            crown=crown,
+            tint=tuple(rng.uniform(0.8, 1.2, 3)),
+            rot=float(rng.uniform(0, np.pi)),
+            gone=bool(rng.random() < 0.1),
+            autumn=float(rng.uniform(0.5, 1.0)),
+        )
+
+    def _trees(self, seg: _Segment, a, b, d0, d1, spacing: float, rows: int = 1) -> None:
+        """``rows`` rows of trees from ``a`` to ``b``, about ``spacing`` apart; the first row
+        ``d0`` to ``d1`` from the centre, each further row as deep again beyond it."""
+        rng = seg.rng
+        for _row in range(rows):
+            s = a + rng.uniform(0, spacing)
+            while s < b:
+                d = seg.side * rng.uniform(d0, d1)
+                self._tree(seg, s, d, float(rng.uniform(1.8, 3.5)), float(rng.uniform(2.0, 3.5)))
+                s += spacing * rng.uniform(0.6, 1.4)
+            d0, d1 = d1, d1 + (d1 - d0)
+
+    def _row_of_buildings(
+        self, seg: _Segment, layers, dnear_rng, depth_rng, h_rng, w_rng, gap_rng, shop_p=0.0
+    ) -> None:
+        """Buildings along the segment, each with its layer, setback (``dnear_rng`` beyond the
+        property line), depth, height and width drawn from the ranges, ``gap_rng`` apart."""
+        rng, s1 = seg.rng, seg.s1
+        s = seg.s0 + rng.uniform(0, 2)
+        while s < s1 - 4:
+            w = min(float(rng.uniform(*w_rng)), s1 - s)
+            self._building(
+                seg,
+                layers[int(rng.integers(len(layers)))],
+                s,
+                s + w,
+                seg.edge + rng.uniform(*dnear_rng),
+                rng.uniform(*depth_rng),
+                rng.uniform(*h_rng),
+                shop=rng.random() < shop_p,
+            )
+            s += w + rng.uniform(*gap_rng)
+
+    # one method per kind of segment (``_FILL_METHODS``)
+    def _fill_facade(self, seg: _Segment) -> None:
+        """A street of facades: shops at the foot of tall urban blocks, else set back."""
+        if seg.env.name == "urban":
+            self._row_of_buildings(
+                seg,
+                FACADE_LAYERS + ["brick"],
+                (0, 0.5),
+                (10, 20),
+                (9, 24),
+                (8, 22),
+                (0, 1.5),
+                shop_p=0.7,
+            )
+        else:
+            self._row_of_buildings(seg, FACADE_LAYERS, (3, 8), (10, 16), (8, 14), (12, 24), (2, 6))
+
+    def _fill_repetitive(self, seg: _Segment) -> None:
+        """One long block of identical windows, in 20 m boxes of the same height."""
+        s, s1 = seg.s0, seg.s1
+        h = seg.rng.uniform(15, 24)
+        while s < s1 - 2:
+            b = min(s + 20, s1)
+            self._building(
+                seg, "facade_repetitive", s, b, seg.edge + 0.3, 15, h, alt=False, tint=(1, 1, 1)
+            )
+            s = b
+
+    def _fill_wall(self, seg: _Segment) -> None:
+        """A blank concrete wall ("blank") or a thin sound wall ("sound_wall"), in 20 m boxes."""
+        blank = seg.kind == "blank"
+        s, s1 = seg.s0, seg.s1
+        h = seg.rng.uniform(7, 12) if blank else seg.rng.uniform(4, 5.5)
+        dn = seg.edge + (0.3 if blank else 1.5)
+        layer = "concrete" if blank else "sound_wall"
+        while s < s1 - 2:
+            b = min(s + 20, s1)
+            self._building(seg, layer, s, b, dn, 12 if blank else 0.4, h, alt=False, tint=(1, 1, 1))
+            s = b
+
+    def _fill_lot(self, seg: _Segment) -> None:
+        """Paved ground with persistent parked cars: a vacant lot (urban) has a few, an
+        airport car park ("parking") is fuller."""
+        rng, side, edge, s0, s1 = seg.rng, seg.side, seg.edge, seg.s0, seg.s1
+        self._add(kind="lot", side=seg.sd, s0=s0, s1=s1, d0=edge, d1=edge + 30)
+        # bays 2.6 m wide in four rows 6 m apart, each taken with probability ``fill``
+        # (a car per 12 m of lot, per 5 m of car park); cars stand nose-in, across the
+        # route, so no two overlap
+        fill = 0.054 if seg.kind == "lot" else 0.13
+        for row in (5.0, 11.0, 17.0, 23.0):
+            for s in np.arange(s0 + 2.0, s1 - 2.0, 2.6):
+                if rng.random() < fill:
+                    self._add(
+                        kind="car",
+                        side=seg.sd,
+                        s=float(s),
+                        d=side * (edge + row),
+                        heading=float(np.pi / 2 + rng.normal(0, 0.04)),
+                        tint=tuple(rng.uniform(0.2, 1.0, 3)),
+                    )
+
+    def _fill_trees(self, seg: _Segment) -> None:
+        """Trees beside the road: "trees" (on the highway a two-row belt beyond the
+        shoulder), "lawn_trees" (sparse, two rows) or "dense_trees" (three close rows)."""
+        s0, s1, edge = seg.s0, seg.s1, seg.edge
+        if seg.kind == "trees":
+            if seg.env.name == "highway":  # a belt of trees and bushes beyond the shoulder
+                self._trees(seg, s0, s1, edge + 3, edge + 9, 6.0, rows=2)
+            else:
+                self._trees(seg, s0, s1, edge + 1, edge + 4, 9.0)
+        elif seg.kind == "lawn_trees":
+            self._trees(seg, s0, s1, edge + 3, edge + 12, 12.0, rows=2)
+        elif seg.kind == "dense_trees":
+            self._trees(seg, s0, s1, edge + 0.5, edge + 4, 4.5, rows=3)
+
+    def _fill_campus(self, seg: _Segment) -> None:
+        """Large set-back campus buildings, with trees in front."""
+        self._row_of_buildings(
+            seg, ["campus", "brick", "facade_b"], (8, 22), (15, 30), (10, 16), (18, 25), (6, 15)
+        )
+        self._trees(seg, seg.s0, seg.s1, seg.edge + 1, seg.edge + 5, 14.0)
+
+    def _fill_houses(self, seg: _Segment) -> None:
+        """Detached houses with pitched roofs, most with a tree in the front garden."""
+        rng, side, edge, s1 = seg.rng, seg.side, seg.edge, seg.s1
+        s = seg.s0 + rng.uniform(0, 4)
+        while s < s1 - 8:
+            w = float(rng.uniform(9, 14))
             self._add(
-                kind="building",
-                side=sd,
-                s0=a,
-                s1=b,
-                dnear=dnear,
-                depth=depth,
-                h=h,
-                layer=layer,
+                kind="house",
+                side=seg.sd,
+                s0=s,
+                s1=min(s + w, s1),
+                dnear=edge + rng.uniform(6, 12),
+                depth=float(rng.uniform(8, 11)),
+                h=float(rng.uniform(3.0, 5.8)),
                 u=float(rng.uniform(0, 1)),
-                v=float(rng.uniform(0, 1)),
-                tint=tint or tuple(rng.uniform(0.85, 1.15, 3)),
-                shop=shop,
-                shop_layer=shop_layer,
-                shop_u=float(rng.uniform(0, 1)),
-                changed=bool(changed),
-                alt_layer=FACADE_LAYERS[int(rng.integers(len(FACADE_LAYERS)))],
-                alt_u=float(rng.uniform(0, 1)),
+                tint=tuple(rng.uniform(0.7, 1.2, 3)),
+                changed=bool(rng.random() < 0.2),
             )
+            if rng.random() < 0.6:
+                ts = s + rng.uniform(0, w)
+                d = side * (edge + rng.uniform(1, 5))
+                self._tree(seg, ts, d, float(rng.uniform(2, 3.5)), float(rng.uniform(2.5, 4)))
+            s += w + rng.uniform(4, 10)
 
-        def trees(a, b, d0, d1, spacing, rows=1):
-            for _row in range(rows):
-                s = a + rng.uniform(0, spacing)
-                while s < b:
-                    self._add(
-                        kind="tree",
-                        side=sd,
-                        s=s,
-                        d=side * rng.uniform(d0, d1),
-                        trunk=float(rng.uniform(1.8, 3.5)),
-                        crown=float(rng.uniform(2.0, 3.5)),
-                        tint=tuple(rng.uniform(0.8, 1.2, 3)),
-                        rot=float(rng.uniform(0, np.pi)),
-                        gone=bool(rng.random() < 0.1),
-                        autumn=float(rng.uniform(0.5, 1.0)),
-                    )
-                    s += spacing * rng.uniform(0.6, 1.4)
-                d0, d1 = d1, d1 + (d1 - d0)
+    def _fill_hedge(self, seg: _Segment) -> None:
+        """A hedge along the property line, trees behind it."""
+        self._add(
+            kind="hedge",
+            side=seg.sd,
+            s0=seg.s0,
+            s1=seg.s1,
+            d=seg.side * (seg.edge + 0.8),
+            h=float(seg.rng.uniform(1.5, 2.6)),
+        )
+        self._trees(seg, seg.s0, seg.s1, seg.edge + 6, seg.edge + 12, 10.0)
 
-        def row_of_buildings(layers, dnear_rng, depth_rng, h_rng, w_rng, gap_rng, shop_p=0.0):
-            s = s0 + rng.uniform(0, 2)
-            while s < s1 - 4:
-                w = min(float(rng.uniform(*w_rng)), s1 - s)
-                building(
-                    layers[int(rng.integers(len(layers)))],
-                    s,
-                    s + w,
-                    edge + rng.uniform(*dnear_rng),
-                    rng.uniform(*depth_rng),
-                    rng.uniform(*h_rng),
-                    shop=rng.random() < shop_p,
-                )
-                s += w + rng.uniform(*gap_rng)
-
-        if kind == "facade":
-            if env.name == "urban":
-                row_of_buildings(
-                    FACADE_LAYERS + ["brick"],
-                    (0, 0.5),
-                    (10, 20),
-                    (9, 24),
-                    (8, 22),
-                    (0, 1.5),
-                    shop_p=0.7,
-                )
-            else:
-                row_of_buildings(FACADE_LAYERS, (3, 8), (10, 16), (8, 14), (12, 24), (2, 6))
-        elif kind == "repetitive":
-            s = s0
-            h = rng.uniform(15, 24)
-            while s < s1 - 2:
-                b = min(s + 20, s1)
-                building("facade_repetitive", s, b, edge + 0.3, 15, h, alt=False, tint=(1, 1, 1))
-                s = b
-        elif kind in ("blank", "sound_wall"):
-            s = s0
-            h = rng.uniform(7, 12) if kind == "blank" else rng.uniform(4, 5.5)
-            dn = edge + (0.3 if kind == "blank" else 1.5)
-            layer = "concrete" if kind == "blank" else "sound_wall"
-            while s < s1 - 2:
-                b = min(s + 20, s1)
-                building(
-                    layer, s, b, dn, 12 if kind == "blank" else 0.4, h, alt=False, tint=(1, 1, 1)
-                )
-                s = b
-        elif kind in ("lot", "parking"):  # paved ground with persistent parked cars
-            # a vacant lot (urban) has a few; an airport car park is fuller
-            self._add(kind="lot", side=sd, s0=s0, s1=s1, d0=edge, d1=edge + 30)
-            # bays 2.6 m wide in four rows 6 m apart, each taken with probability ``fill``
-            # (a car per 12 m of lot, per 5 m of car park); cars stand nose-in, across the
-            # route, so no two overlap
-            fill = 0.054 if kind == "lot" else 0.13
-            for row in (5.0, 11.0, 17.0, 23.0):
-                for s in np.arange(s0 + 2.0, s1 - 2.0, 2.6):
-                    if rng.random() < fill:
-                        self._add(
-                            kind="car",
-                            side=sd,
-                            s=float(s),
-                            d=side * (edge + row),
-                            heading=float(np.pi / 2 + rng.normal(0, 0.04)),
-                            tint=tuple(rng.uniform(0.2, 1.0, 3)),
-                        )
-        elif kind == "trees":
-            if env.name == "highway":  # a belt of trees and bushes beyond the shoulder
-                trees(s0, s1, edge + 3, edge + 9, 6.0, rows=2)
-            else:
-                trees(s0, s1, edge + 1, edge + 4, 9.0)
-        elif kind == "lawn_trees":
-            trees(s0, s1, edge + 3, edge + 12, 12.0, rows=2)
-        elif kind == "dense_trees":
-            trees(s0, s1, edge + 0.5, edge + 4, 4.5, rows=3)
-        elif kind == "campus":
-            row_of_buildings(
-                ["campus", "brick", "facade_b"], (8, 22), (15, 30), (10, 16), (18, 25), (6, 15)
+    def _fill_hangar(self, seg: _Segment) -> None:
+        """Corrugated sheds with offices, doors and signs along the front."""
+        rng, s1 = seg.rng, seg.s1
+        s = seg.s0 + rng.uniform(0, 10)
+        while s < s1 - 15:
+            w = min(float(rng.uniform(25, 25)), s1 - s)
+            self._building(
+                seg,
+                "corrugated",
+                s,
+                s + w,
+                seg.edge + rng.uniform(8, 30),
+                rng.uniform(25, 50),
+                rng.uniform(8, 14),
+                alt=False,
+                tint=tuple(rng.uniform(0.8, 1.1, 3)),
+                shop=True,
+                shop_layer="hangar_front",
             )
-            trees(s0, s1, edge + 1, edge + 5, 14.0)
-        elif kind == "houses":
-            s = s0 + rng.uniform(0, 4)
-            while s < s1 - 8:
-                w = float(rng.uniform(9, 14))
-                self._add(
-                    kind="house",
-                    side=sd,
-                    s0=s,
-                    s1=min(s + w, s1),
-                    dnear=edge + rng.uniform(6, 12),
-                    depth=float(rng.uniform(8, 11)),
-                    h=float(rng.uniform(3.0, 5.8)),
-                    u=float(rng.uniform(0, 1)),
-                    tint=tuple(rng.uniform(0.7, 1.2, 3)),
-                    changed=bool(rng.random() < 0.2),
-                )
-                if rng.random() < 0.6:
-                    self._add(
-                        kind="tree",
-                        side=sd,
-                        s=s + rng.uniform(0, w),
-                        d=side * (edge + rng.uniform(1, 5)),
-                        trunk=float(rng.uniform(2, 3.5)),
-                        crown=float(rng.uniform(2.5, 4)),
-                        tint=tuple(rng.uniform(0.8, 1.2, 3)),
-                        rot=float(rng.uniform(0, np.pi)),
-                        gone=bool(rng.random() < 0.1),
-                        autumn=float(rng.uniform(0.5, 1.0)),
-                    )
-                s += w + rng.uniform(4, 10)
-        elif kind == "hedge":
+            s += w + rng.uniform(0, 20)
+
+    def _fill_billboards(self, seg: _Segment) -> None:
+        """Advertising boards on posts, angled to the traffic."""
+        rng, s1 = seg.rng, seg.s1
+        s = seg.s0 + rng.uniform(0, 20)
+        while s < s1 - 5:
             self._add(
-                kind="hedge",
-                side=sd,
-                s0=s0,
-                s1=s1,
-                d=side * (edge + 0.8),
-                h=float(rng.uniform(1.5, 2.6)),
+                kind="billboard",
+                side=seg.sd,
+                s=float(s),
+                d=seg.side * (seg.edge + rng.uniform(3, 12)),
+                u=float(rng.integers(4)) / 4,  # one of the layer's four boards
+                turn=float(rng.uniform(0.2, 0.8)),
             )
-            trees(s0, s1, edge + 6, edge + 12, 10.0)
-        elif kind == "hangar":
-            s = s0 + rng.uniform(0, 10)
-            while s < s1 - 15:
-                w = min(float(rng.uniform(25, 25)), s1 - s)
-                building(  # corrugated sheds with offices, doors and signs along the front
-                    "corrugated",
-                    s,
-                    s + w,
-                    edge + rng.uniform(8, 30),
-                    rng.uniform(25, 50),
-                    rng.uniform(8, 14),
-                    alt=False,
-                    tint=tuple(rng.uniform(0.8, 1.1, 3)),
-                    shop=True,
-                    shop_layer="hangar_front",
-                )
-                s += w + rng.uniform(0, 20)
-        elif kind == "billboards":  # advertising boards on posts, angled to the traffic
-            s = s0 + rng.uniform(0, 20)
-            while s < s1 - 5:
-                self._add(
-                    kind="billboard",
-                    side=sd,
-                    s=float(s),
-                    d=side * (edge + rng.uniform(3, 12)),
-                    u=float(rng.integers(4)) / 4,  # one of the layer's four boards
-                    turn=float(rng.uniform(0.2, 0.8)),
-                )
-                s += rng.uniform(35, 70)
-        elif kind in ("fence_field", "sign_field"):
-            if kind == "fence_field":
-                self._add(kind="fence", side=sd, s0=s0, s1=s1, d=side * (edge + 3.0))
-            else:
-                for _ in range(max(1, int((s1 - s0) / 25))):
-                    self._add(
-                        kind="sign",
-                        side=sd,
-                        s=float(rng.uniform(s0, s1)),
-                        d=side * (edge + 2.0),
-                        u=float(rng.uniform(0, 1)),
-                    )
-        # "field": nothing but ground (and the distant scenery)
-        if kind in ("field", "fence_field", "sign_field", "billboards") and rng.random() < 0.5:
-            trees(s0, s1, edge + 30, edge + 60, 25.0)
+            s += rng.uniform(35, 70)
 
-        # parked trucks: persistent, at the kerb, the same in every traverse
-        if env.trucks_per_km > 0:
-            n = rng.poisson(env.trucks_per_km * (s1 - s0) / 1000.0)
-            for _ in range(n):
-                s = float(rng.uniform(s0, s1))
-                # just outside the outer lane: in the parking lane, or over the verge
-                self._add(
-                    kind="truck",
-                    side=sd,
-                    s=s,
-                    d=side * (env.half_lanes + 1.35),
-                    length=float(rng.uniform(7, 10)),
-                    tint=tuple(rng.uniform(0.9, 1.0, 3)),
-                )
+    def _fill_fence_field(self, seg: _Segment) -> None:
+        """A field behind a fence 3 m beyond the property line."""
+        self._add(kind="fence", side=seg.sd, s0=seg.s0, s1=seg.s1, d=seg.side * (seg.edge + 3.0))
+
+    def _fill_sign_field(self, seg: _Segment) -> None:
+        """A field with a roadside sign per 25 m (at least one)."""
+        rng, s0, s1 = seg.rng, seg.s0, seg.s1
+        for _ in range(max(1, int((s1 - s0) / 25))):
+            self._add(
+                kind="sign",
+                side=seg.sd,
+                s=float(rng.uniform(s0, s1)),
+                d=seg.side * (seg.edge + 2.0),
+                u=float(rng.uniform(0, 1)),
+            )
+
+    def _parked_trucks(self, seg: _Segment) -> None:
+        """Parked trucks: persistent, at the kerb, the same in every traverse."""
+        env, rng = seg.env, seg.rng
+        if not env.trucks_per_km > 0:
+            return
+        n = rng.poisson(env.trucks_per_km * (seg.s1 - seg.s0) / 1000.0)
+        for _ in range(n):
+            s = float(rng.uniform(seg.s0, seg.s1))
+            # just outside the outer lane: in the parking lane, or over the verge
+            self._add(
+                kind="truck",
+                side=seg.sd,
+                s=s,
+                d=seg.side * (env.half_lanes + 1.35),
+                length=float(rng.uniform(7, 10)),
+                tint=tuple(rng.uniform(0.9, 1.0, 3)),
+            )
 
     def _street_furniture(self, rng, side, s_lo, s_hi):
         # guardrail posts along the highway shoulders (a repetitive, low structure)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import Pose
+from ..utils.geometry import Pose
 from .environments import ENVIRONMENTS
 from .rig import RIG_HEIGHT_M
 from .scene import World
@@ -63,8 +63,8 @@ class TraversePlan:
         return np.array([p.center for p in self.rig_from_world])
 
     def cumulative_distance(self) -> np.ndarray:
-        """Arc length along the rig positions: the same measure as ``placecam.places.Route``."""
-        from ..places import route_arclength
+        """Arc length along the rig positions: the same measure as ``placecam.selection.places.Route``."""
+        from ..utils.geometry import route_arclength
 
         return route_arclength(self.positions)
 

@@ -12,6 +12,7 @@ Images are written atomically and skipped when already there, so a killed run re
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from pathlib import Path
@@ -19,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..dataset import Frame, Traverse
+from ..data.dataset import Frame, Traverse
+from ..data.kapture_io import write_trajectories, write_traverse
 from ..errors import InputError
-from ..fileio import read_json, write_json, write_table
-from ..kapture_io import write_trajectories, write_traverse
+from ..utils.fileio import read_json, write_json, write_table
 from .conditions import CONDITIONS, JPEG_QUALITY
 from .render_frames import FramePool, RenderSetup, default_workers, frame_rendered, image_name
 from .rig import (
@@ -272,10 +273,66 @@ def _pose_json(p):
     }
 
 
-def scene_description(sc: Scenario, seed, world: World, rig, plans, names, size, gnss_sigma):
+# what the coordinates, poses and timestamps of the datasets mean, for scene.json
+FRAME_CONVENTIONS = {
+    "world": "local metric frame: x east, y north, z up, metres; the route starts at "
+    "the origin heading east (+x)",
+    "rig": "x forward, y left, z up; origin on the roof centre line 1.6 m above the road",
+    "camera": "COLMAP/kapture: x right, y down, z forward; PINHOLE fx fy cx cy, pixel "
+    "centres at +0.5",
+    "trajectories": "rig_from_world (kapture device_from_world)",
+    "gnss": "records_gnss.txt x, y, z in the world frame above (not WGS84); a dropout "
+    "is a missing record",
+    "timestamps": "microseconds, shared by the four cameras of a frame",
+}
+
+
+def scene_description(
+    sc: Scenario,
+    seed: int,
+    world: World,
+    rig,
+    plans: dict[str, TraversePlan],
+    names: list[str],
+    size: tuple[int, int],
+    gnss_sigma: float,
+) -> dict:
+    """The contents of scene.json: the world's logs, slices and effects, the rig, the error
+    models and each traverse's plan (``names``: the traverses being generated)."""
+    return {
+        "format_version": FORMAT_VERSION,
+        "world_version": WORLD_VERSION,
+        "generator": "placecam.synth",
+        "scenario": sc.name,
+        "seed": int(seed),
+        "length_m": world.length,
+        "image_size": list(size),
+        "frames": dict(FRAME_CONVENTIONS),
+        "route_s": "distance along the route centreline (s); logs.csv gives extents along the "
+        "training traverse instead",
+        "logs": [
+            {"log": lg.name, "env": lg.env, "s_start_m": lg.s0, "s_end_m": lg.s1}
+            for lg in world.logs
+        ],
+        "slices": _slices_json(world, sc.slice_m),
+        "rig": _rig_json(rig, size),
+        "mapping_pose_error_sigma": {
+            "position_m_xyz": SLAM_POS_SIGMA_M,
+            "rotation_deg_roll_pitch_yaw": SLAM_ROT_SIGMA_DEG,
+            "correlation_length_m": 30.0,
+        },
+        "gnss_sigma_m": gnss_sigma,
+        "jpeg_quality": JPEG_QUALITY,
+        "effects": world.effects(),
+        "traverses": {name: _traverse_json(name, plan, names) for name, plan in plans.items()},
+    }
+
+
+def _slices_json(world: World, slice_m: float) -> list[dict]:
+    """Each log cut into equal slices of about ``slice_m`` (at least one per log)."""
     slices = []
     for lg in world.logs:
-        n = max(1, int(round((lg.s1 - lg.s0) / sc.slice_m)))
+        n = max(1, int(round((lg.s1 - lg.s0) / slice_m)))
         edges = np.linspace(lg.s0, lg.s1, n + 1)
         for k in range(n):
             slices.append(
@@ -286,84 +343,68 @@ def scene_description(sc: Scenario, seed, world: World, rig, plans, names, size,
                     "s_end_m": round(float(edges[k + 1]), 3),
                 }
             )
-    trav = {}
-    for name, plan in plans.items():
-        trav[name] = {
-            "generated": name in names,
-            "frames": int(len(plan.s)),
-            "conditions": CONDITIONS[name],
-            "epoch": EPOCH[name],
-            "s_range_m": [round(float(plan.s[0]), 3), round(float(plan.s[-1]), 3)],
-            "first_timestamp": int(plan.timestamps[0]),
-            "lanes": plan.lanes,
-            "gnss_dropouts": plan.dropouts,
-            "moving_vehicles": [
-                {k: v for k, v in veh.items() if k not in ("tint",)}
-                for veh in plan.vehicles
-                if veh["direction"] != "parked"
-            ],
-            "parked_cars": [
-                {k: v for k, v in veh.items() if k not in ("tint", "direction")}
-                for veh in plan.vehicles
-                if veh["direction"] == "parked"
-            ],
-            "poses_in_trajectories": "lidar-SLAM-like estimate (see truth/)"
-            if name == "mapping"
-            else "exact ground truth",
-        }
+    return slices
+
+
+def _rig_json(rig, size: tuple[int, int]) -> dict:
+    """The rig's cameras, its true extrinsics, those written to rigs.txt and their error."""
     return {
-        "format_version": FORMAT_VERSION,
-        "world_version": WORLD_VERSION,
-        "generator": "placecam.synth",
-        "scenario": sc.name,
-        "seed": int(seed),
-        "length_m": world.length,
-        "image_size": list(size),
-        "frames": {
-            "world": "local metric frame: x east, y north, z up, metres; the route starts at "
-            "the origin heading east (+x)",
-            "rig": "x forward, y left, z up; origin on the roof centre line 1.6 m above the road",
-            "camera": "COLMAP/kapture: x right, y down, z forward; PINHOLE fx fy cx cy, pixel "
-            "centres at +0.5",
-            "trajectories": "rig_from_world (kapture device_from_world)",
-            "gnss": "records_gnss.txt x, y, z in the world frame above (not WGS84); a dropout "
-            "is a missing record",
-            "timestamps": "microseconds, shared by the four cameras of a frame",
+        "id": RIG_ID,
+        "cameras": {
+            c: {
+                "model": "PINHOLE",
+                "width": size[0],
+                "height": size[1],
+                "params": [float(v) for v in rig.cameras[c].params],
+            }
+            for c in CAMERA_NAMES
         },
-        "route_s": "distance along the route centreline (s); logs.csv gives extents along the "
-        "training traverse instead",
-        "logs": [
-            {"log": lg.name, "env": lg.env, "s_start_m": lg.s0, "s_end_m": lg.s1}
-            for lg in world.logs
-        ],
-        "slices": slices,
-        "rig": {
-            "id": RIG_ID,
-            "cameras": {
-                c: {
-                    "model": "PINHOLE",
-                    "width": size[0],
-                    "height": size[1],
-                    "params": [float(v) for v in rig.cameras[c].params],
-                }
-                for c in CAMERA_NAMES
-            },
-            "true_cam_from_rig": {c: _pose_json(rig.true_cam_from_rig[c]) for c in CAMERA_NAMES},
-            "rigs_txt_cam_from_rig": {
-                c: _pose_json(rig.calib_cam_from_rig[c]) for c in CAMERA_NAMES
-            },
-            "calibration_error_sigma": {
-                "rotation_deg": CALIB_ROT_SIGMA_DEG,
-                "position_m": CALIB_POS_SIGMA_M,
-            },
+        "true_cam_from_rig": {c: _pose_json(rig.true_cam_from_rig[c]) for c in CAMERA_NAMES},
+        "rigs_txt_cam_from_rig": {c: _pose_json(rig.calib_cam_from_rig[c]) for c in CAMERA_NAMES},
+        "calibration_error_sigma": {
+            "rotation_deg": CALIB_ROT_SIGMA_DEG,
+            "position_m": CALIB_POS_SIGMA_M,
         },
-        "mapping_pose_error_sigma": {
-            "position_m_xyz": SLAM_POS_SIGMA_M,
-            "rotation_deg_roll_pitch_yaw": SLAM_ROT_SIGMA_DEG,
-            "correlation_length_m": 30.0,
-        },
-        "gnss_sigma_m": gnss_sigma,
-        "jpeg_quality": JPEG_QUALITY,
-        "effects": world.effects(),
-        "traverses": trav,
     }
+
+
+def _traverse_json(name: str, plan: TraversePlan, names: list[str]) -> dict:
+    """One traverse's plan: frames, conditions, lanes, GNSS dropouts, the vehicles met."""
+    return {
+        "generated": name in names,
+        "frames": int(len(plan.s)),
+        "conditions": CONDITIONS[name],
+        "epoch": EPOCH[name],
+        "s_range_m": [round(float(plan.s[0]), 3), round(float(plan.s[-1]), 3)],
+        "first_timestamp": int(plan.timestamps[0]),
+        "lanes": plan.lanes,
+        "gnss_dropouts": plan.dropouts,
+        "moving_vehicles": [
+            {k: v for k, v in veh.items() if k not in ("tint",)}
+            for veh in plan.vehicles
+            if veh["direction"] != "parked"
+        ],
+        "parked_cars": [
+            {k: v for k, v in veh.items() if k not in ("tint", "direction")}
+            for veh in plan.vehicles
+            if veh["direction"] == "parked"
+        ],
+        "poses_in_trajectories": "lidar-SLAM-like estimate (see truth/)"
+        if name == "mapping"
+        else "exact ground truth",
+    }
+
+
+def planned_route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray:
+    """Route position (centreline s) of each frame of a traverse, from the generator's plan."""
+    key = (scene["scenario"], scene["seed"], scene.get("length_m_argument"), scene["gnss_sigma_m"])
+    s = _planned_s(*key)[name]
+    if len(s) != n:
+        raise InputError(f"{name}: {n} frames on disk but {len(s)} planned", out_dir)
+    return s
+
+
+@functools.lru_cache(maxsize=4)
+def _planned_s(scenario: str, seed: int, length_m, gnss_sigma_m: float) -> dict:
+    _, _, plans = build(scenario, seed, length_m, gnss_sigma_m)
+    return {k: p.s for k, p in plans.items()}

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dataset import Camera
-from .geometry import Pose
+from ..data.dataset import Camera
+from ..utils.conf import merge_conf
+from ..utils.geometry import Pose, from_rigid3d, to_rigid3d
 
 default_conf: dict = {
     "estimator": "pycolmap",  # or "poselib" (see benchmarks/bench_localize.py)
@@ -67,14 +68,20 @@ def _colmap_ransac(conf: dict, opts) -> None:
 
 
 def _from_rigid3d(r) -> Pose | None:
-    xyzw = np.asarray(r.rotation.quat, dtype=np.float64)
-    return _pose_or_none(xyzw[[3, 0, 1, 2]], np.asarray(r.translation, dtype=np.float64))
+    try:
+        return _checked_pose(from_rigid3d(r))
+    except ValueError:  # a NaN or zero quaternion
+        return None
+
+
+def _checked_pose(p: Pose) -> Pose | None:
+    return p if np.isfinite(p.qvec).all() and np.isfinite(p.tvec).all() else None
 
 
 def estimate_pose(points2D: np.ndarray, points3D: np.ndarray, camera: Camera,
                   conf: dict | None = None) -> Estimate:
     """cam_from_world of one camera from ``points2D [N x 2]`` (pixels) and ``points3D [N x 3]``."""
-    c = {**default_conf, **(conf or {})}
+    c = merge_conf(default_conf, conf, "pnp")
     n = len(points2D)
     if n < 4:
         return Estimate(None, 0, n, f"{n} 2D-3D correspondences (need >= 4)")
@@ -107,7 +114,7 @@ def estimate_generalized_pose(
     cameras: list[Camera], conf: dict | None = None,
 ) -> Estimate:
     """rig_from_world from per-camera correspondences (lists aligned with ``cameras``)."""
-    c = {**default_conf, **(conf or {})}
+    c = merge_conf(default_conf, conf, "gpnp")
     keep = [i for i in range(len(cameras)) if len(points2D[i]) > 0]
     n = int(sum(len(points2D[i]) for i in keep))
     if n < 6:
@@ -119,8 +126,6 @@ def estimate_generalized_pose(
     if c["estimator"] == "pycolmap":
         import pycolmap
 
-        from .mapping import rigid3d
-
         ransac = pycolmap.RANSACOptions()
         _colmap_ransac(c, ransac)
         ref = pycolmap.AbsolutePoseRefinementOptions()
@@ -128,7 +133,7 @@ def estimate_generalized_pose(
         ref.refine_extra_params = False
         idx = np.concatenate([np.full(len(p), k) for k, p in enumerate(p2)]).tolist()
         ret = pycolmap.estimate_and_refine_generalized_absolute_pose(
-            np.concatenate(p2), np.concatenate(p3), idx, [rigid3d(r) for r in rigs],
+            np.concatenate(p2), np.concatenate(p3), idx, [to_rigid3d(r) for r in rigs],
             [cm.to_pycolmap(k + 1) for k, cm in enumerate(cams)], ransac, ref)
         if ret is None:
             return _checked(None, 0, n, c)

@@ -15,7 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from ..utils.validate import one_of, positive
+
 SQRT_2PI = np.sqrt(2.0 * np.pi)
+COST_METHODS = ("mc", "exact")
 
 
 @dataclass
@@ -28,6 +31,15 @@ class CostConfig:
     n_samples: int = 10_000
     method: str = "mc"  # "mc" (the paper) or "exact"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        w = "selection.cost"
+        positive(self.p, f"{w}.p")
+        positive(self.x_max, f"{w}.x_max")
+        positive(self.bandwidth, f"{w}.bandwidth")
+        self.n_samples = positive(self.n_samples, f"{w}.n_samples", integer=True)
+        one_of(self.method, COST_METHODS, f"{w}.method")
+        self.seed = positive(self.seed, f"{w}.seed", integer=True, allow_zero=True)
 
 
 def cost_fn(x: np.ndarray, p: float = 2.0, x_max: float = 2.0) -> np.ndarray:

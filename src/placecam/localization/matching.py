@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..utils.conf import merge_conf
+
 default_conf: dict = {
     "ratio": 0.85,  # Lowe's ratio test on L2 distances; 1.0 disables it
     "mutual": True,
@@ -26,7 +28,7 @@ def match_descriptors(d1: np.ndarray, d2: np.ndarray, conf: dict | None = None,
                       normalized: bool = False) -> np.ndarray:
     """Matches between descriptors ``d1 [N1 x D]`` and ``d2 [N2 x D]``: [M x 2] int64 indices
     (i into d1, j into d2), sorted by i."""
-    c = {**default_conf, **(conf or {})}
+    c = merge_conf(default_conf, conf, "matching")
     if len(d1) == 0 or len(d2) == 0:
         return np.zeros((0, 2), np.int64)
     if not normalized:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import Pose
+from ..utils.geometry import Pose
 
 # Number of intrinsic parameters of each COLMAP camera model (without width and height).
 CAMERA_MODEL_NUM_PARAMS = {

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..utils.conf import merge_conf
+
 default_conf: dict = {
     "num_neighbors": 8,  # per image, the nearest (by centre distance) that pass the angle test
     "max_distance_m": 25.0,
@@ -17,7 +19,7 @@ def pairs_from_poses(centers: np.ndarray, view_dirs: np.ndarray, conf: dict | No
     """Unique pairs (i < j) [P x 2] of images with centres ``[N x 3]`` and unit optical axes
     ``[N x 3]``: for each image its ``num_neighbors`` nearest images within ``max_distance_m``
     whose optical axes differ by at most ``max_angle_deg``."""
-    c = {**default_conf, **(conf or {})}
+    c = merge_conf(default_conf, conf, "pairs")
     n = len(centers)
     if n < 2:
         return np.zeros((0, 2), np.int64)

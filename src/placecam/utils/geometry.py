@@ -115,3 +115,26 @@ def rotation_about_z(yaw_rad: float) -> np.ndarray:
     """Rotation matrix about the world z (up) axis."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def to_rigid3d(pose: Pose):
+    """A :class:`Pose` as ``pycolmap.Rigid3d`` (pycolmap's quaternions are x, y, z, w)."""
+    import pycolmap
+
+    q = pose.qvec
+    return pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([q[1], q[2], q[3], q[0]])), pose.tvec)
+
+
+def from_rigid3d(r) -> Pose:
+    """A ``pycolmap.Rigid3d`` as a :class:`Pose`; raises ValueError for a non-finite rotation."""
+    xyzw = np.asarray(r.rotation.quat, dtype=np.float64)
+    return Pose(xyzw[[3, 0, 1, 2]], np.asarray(r.translation, dtype=np.float64))
+
+
+def route_arclength(xyz: np.ndarray) -> np.ndarray:
+    """Cumulative distance along a polyline [N x 3] -> [N], starting at 0."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if len(xyz) == 0:
+        return np.zeros(0)
+    d = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(d)])

@@ -12,7 +12,6 @@ the vehicle pose through rigs.txt; single cameras only, no GPnP). The figures (r
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -22,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..kapture_io import read_traverse, write_traverse
-from .rig import CAMERA_NAMES
+from .data.kapture_io import read_traverse, write_traverse
+from .errors import InputError
+from .synth.rig import CAMERA_NAMES
+from .synth.writer import planned_route_s
 
 RECALL_THRESHOLD = (0.25, 2.0)  # metres, degrees
 _STAGES = ("features", "mapping", "localize")
@@ -102,11 +102,10 @@ def run_stages(
     map of the mapping frames within ``margin_m`` of the stretch. Intermediate files go to a
     folder under ``work_dir`` named after the arguments (a rerun resumes).
 
-    Returns the results table (:mod:`placecam.results` schema) with the query frame's index
+    Returns the results table (:mod:`placecam.data.results` schema) with the query frame's index
     (``frame_index``) and route position (``s``) added, and the stages' map statistics.
     """
-    from .. import features, localize, mapping
-    from ..results import read_results
+    from . import features, localize, mapping
 
     out_dir, work_dir = Path(out_dir), Path(work_dir)
     cams = sorted(cameras)
@@ -114,8 +113,8 @@ def run_stages(
     scene = json.loads((out_dir / "scene.json").read_text())
     mtrav = read_traverse(out_dir / "mapping")
     qtrav = read_traverse(out_dir / query)
-    ms = _route_s(out_dir, scene, "mapping", len(mtrav.frames))
-    qs = _route_s(out_dir, scene, query, len(qtrav.frames))
+    ms = planned_route_s(out_dir, scene, "mapping", len(mtrav.frames))
+    qs = planned_route_s(out_dir, scene, query, len(qtrav.frames))
     m_idx, q_idx = stretch_frames(ms, qs, s_range, query_step, margin_m)
     if not m_idx or not q_idx:
         lo, hi = _bounds(s_range)
@@ -130,26 +129,16 @@ def run_stages(
     crop_traverse(qtrav, q_idx, cams, q_dir)
     m_h5, q_h5 = run / "features" / "mapping.h5", run / "features" / f"{query}.h5"
     for d, h5 in ((m_dir, m_h5), (q_dir, q_h5)):
-        features.main(
+        features.extract_traverse(
             d, h5, conf=stage_conf["features"], workers=workers, cameras=cams, progress=False
         )
-    stats = mapping.main(m_dir, m_h5, run / "maps", conf=stage_conf["mapping"], cameras=cams)
-    res = localize.main(
-        run / "maps",
-        m_dir,
-        q_dir,
-        q_h5,
-        m_h5,
-        run / "results" / f"{query}.parquet",
-        conf=stage_conf["localize"],
-        workers=workers,
-        gpnp=False,
-        frame="rig",
-        cameras=cams,
-        progress=False,
-        write_kapture=False,
+    stats = mapping.build_maps(m_dir, m_h5, run / "maps", conf=stage_conf["mapping"], cameras=cams)
+    df = localize.localize_traverse(
+        maps_dir=run / "maps", mapping_dir=m_dir, query_dir=q_dir, query_features=q_h5,
+        mapping_features=m_h5, out=run / "results" / f"{query}.parquet",
+        conf=stage_conf["localize"], workers=workers, gpnp=False, error_frame="rig",
+        cameras=cams, progress=False, write_kapture=False,
     )
-    df = read_results(res)
     index_of = {qtrav.frames[k].timestamp: k for k in q_idx}
     df["frame_index"] = df["timestamp"].map(index_of).astype(int)
     df["s"] = qs[df["frame_index"].to_numpy()]
@@ -214,7 +203,7 @@ def figures(df, by=("env", "camera"), threshold=RECALL_THRESHOLD):
     frames, failures infinite), median inliers. ``df``: rows of :func:`evaluate_stretch`."""
     import pandas as pd
 
-    from ..evaluate import recall_flags
+    from .evaluate import recall_flags
 
     d = pd.DataFrame(df).copy()
     d["recalled"] = recall_flags(d.t_err_m, d.r_err_deg, [threshold])[:, 0]
@@ -227,23 +216,6 @@ def figures(df, by=("env", "camera"), threshold=RECALL_THRESHOLD):
             "median_inliers": g.num_inliers.median(),
         }
     )
-
-
-def _route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray:
-    """Route position (centreline s) of each frame of a traverse, from the generator's plan."""
-    key = (scene["scenario"], scene["seed"], scene.get("length_m_argument"), scene["gnss_sigma_m"])
-    s = _planned_s(*key)[name]
-    if len(s) != n:
-        raise InputError(f"{name}: {n} frames on disk but {len(s)} planned", out_dir)
-    return s
-
-
-@functools.lru_cache(maxsize=4)
-def _planned_s(scenario: str, seed: int, length_m, gnss_sigma_m: float) -> dict:
-    from .writer import build
-
-    _, _, plans = build(scenario, seed, length_m, gnss_sigma_m)
-    return {k: p.s for k, p in plans.items()}
 
 
 def calibrate(
@@ -266,7 +238,7 @@ def calibrate(
     """
     import pandas as pd
 
-    from ..evaluate import recall_flags
+    from .evaluate import recall_flags
 
     scene = json.loads((Path(out_dir) / "scene.json").read_text())
     df = pd.DataFrame(

@@ -15,12 +15,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..data.frames import sorted_with_ground_truth
+from ..data.results import GPNP
+from ..errors import InputError
+from ..utils.fileio import read_json, write_json, write_table
+from ..utils.validate import positive
 from .cost import CostConfig, expected_cost
-from .errors import InputError
-from .fileio import read_json, write_json, write_table
-from .frames import sorted_with_ground_truth
-from .places import PlaceConfig, Places, Route, Segmentation, make_places, make_segmentation
-from .results import GPNP
+from .places import (
+    PlaceConfig,
+    Places,
+    Route,
+    Segmentation,
+    assign_places,
+    make_places,
+    make_segmentation,
+)
 
 
 @dataclass
@@ -28,6 +37,9 @@ class SelectionConfig:
     places: PlaceConfig = field(default_factory=PlaceConfig)
     cost: CostConfig = field(default_factory=CostConfig)
     min_samples: int = 5
+
+    def __post_init__(self) -> None:
+        self.min_samples = positive(self.min_samples, "selection.min_samples", integer=True)
 
 
 @dataclass
@@ -39,12 +51,25 @@ class Selection:
     places: Places
     segmentation: Segmentation
     static_by_slice: dict[int, str]
-    global_static: str
+    global_static: str | None
     config: SelectionConfig
 
     @property
     def chosen(self) -> np.ndarray:
         return self.table["chosen_camera"].to_numpy()
+
+    def assign(self, prior_xyz: np.ndarray) -> np.ndarray:
+        """Place index of each coarse position [N x 3]: the place whose centre is nearest along
+        the route; -1 where the prior is missing or off the route (beyond ``max_offroute_m``)."""
+        idx, _, _ = assign_places(self.places, prior_xyz, self.config.places.max_offroute_m)
+        return idx
+
+    def chosen_for(self, prior_xyz: np.ndarray) -> list[str | None]:
+        """The camera to localize at each coarse position: its place's chosen camera, or the
+        route-wide static camera (None when the selection has none) without a place."""
+        idx = self.assign(prior_xyz)
+        chosen = self.chosen
+        return [str(chosen[i]) if i >= 0 else self.global_static for i in idx]
 
     def to_json_dict(self) -> dict:
         t = self.table
@@ -87,12 +112,30 @@ def _finite_or_none(v: float):
 
 
 def load_selection(path: str | Path) -> Selection:
-    """Load a selection from its ``selection.json``."""
+    """Load a selection from its ``selection.json`` (or the folder holding it).
+
+    A full placecam selection restores its route, places, slices and static cameras. A minimal
+    one from elsewhere (``places`` with ``place_id``, ``centre_xyz`` and ``chosen_camera``) gets
+    the route through its place centres, one slice, and no static camera unless it names a
+    ``global_static_camera``.
+    """
     path = Path(path)
     if path.is_dir():
         path = path / "selection.json"
     d = read_json(path, "selection file")
-    for key in ("cameras", "places", "route_xyz", "slices", "global_static_camera"):
+    if not isinstance(d, dict) or not d.get("places"):
+        raise InputError("the selection has no places", path)
+    for i, p in enumerate(d["places"]):
+        for k in ("place_id", "centre_xyz", "chosen_camera"):
+            if k not in p:
+                raise InputError(f"place without {k!r}", path, f"places[{i}]")
+    if "route_xyz" in d:
+        return _full_selection(d, path)
+    return _minimal_selection(d, path)
+
+
+def _full_selection(d: dict, path: Path) -> Selection:
+    for key in ("cameras", "route_s", "slices", "global_static_camera"):
         if key not in d:
             raise InputError(f"missing key {key!r}: not a placecam selection", path)
     cfg = d.get("config", {})
@@ -122,6 +165,29 @@ def load_selection(path: str | Path) -> Selection:
     seg = Segmentation(slices.drop(columns=["static_camera"]))
     static = {int(r["slice_id"]): r["static_camera"] for r in d["slices"]}
     return Selection(cams, table, places, seg, static, d["global_static_camera"], conf)
+
+
+def _minimal_selection(d: dict, path: Path) -> Selection:
+    pl = sorted(d["places"], key=lambda p: p["place_id"])
+    centres = np.array([p["centre_xyz"] for p in pl], np.float64).reshape(-1, 3)
+    route = Route(centres)
+    chosen = [str(p["chosen_camera"]) for p in pl]
+    cams = list(d.get("cameras") or sorted(set(chosen)))
+    conf = SelectionConfig(places=PlaceConfig(max_offroute_m=float(d.get("max_offroute_m", 30.0))))
+    table = pd.DataFrame({"place_id": [int(p["place_id"]) for p in pl],
+                          "s_start_m": route.s, "s_end_m": route.s,
+                          "centre_x": centres[:, 0], "centre_y": centres[:, 1],
+                          "centre_z": centres[:, 2], "slice_id": 0})
+    for c in cams:
+        table[f"n_samples_{c}"] = 0
+    for c in cams:
+        table[f"cost_{c}"] = np.nan
+    table["chosen_camera"] = chosen
+    table["fallback"] = False
+    places = Places(route, route.s.copy(), route.s.copy())
+    seg = make_segmentation(route.length_m, None, max(route.length_m, 1.0))
+    static = d.get("global_static_camera")
+    return Selection(cams, table, places, seg, {0: static} if static else {}, static, conf)
 
 
 def result_matrices(
@@ -242,3 +308,20 @@ def build_selection(
     table["chosen_camera"] = chosen
     table["fallback"] = fallback
     return Selection(list(cameras), table, places, seg, static_by_slice, global_static, conf)
+
+
+def learn_selection(
+    results: str | Path, frames: str | Path, out_dir: str | Path, logs: str | Path | None = None,
+    conf: SelectionConfig | None = None, cameras: list[str] | None = None,
+) -> tuple[Selection, tuple[Path, Path]]:
+    """The select stage: training results + training frames -> ``selection.{parquet,json}``."""
+    from ..data.frames import read_frames
+    from ..data.results import read_results
+    from .places import read_logs
+
+    res = read_results(results, require_errors=True, cameras=cameras)
+    fr = read_frames(frames)
+    lg = read_logs(logs) if logs else None
+    sel = build_selection(res, fr, cameras=cameras, conf=conf or SelectionConfig(), logs=lg,
+                          source=str(results))
+    return sel, sel.save(out_dir)

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..errors import InputError
+from ..utils.fileio import read_table
 from .dataset import Traverse
-from .errors import InputError
-from .fileio import read_table
 
 FRAME_COLUMNS = ["timestamp", "x", "y", "z", "prior_x", "prior_y", "prior_z"]
 

@@ -14,7 +14,11 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from .errors import InputError
+from ..errors import InputError
+from ..utils.geometry import route_arclength
+from ..utils.validate import one_of, positive
+
+PLACE_MODES = ("distance", "frames")
 
 
 @dataclass
@@ -29,14 +33,13 @@ class PlaceConfig:
     max_offroute_m: float = 30.0
     slice_m: float = 1000.0
 
-
-def route_arclength(xyz: np.ndarray) -> np.ndarray:
-    """Cumulative distance along a polyline [N x 3] -> [N], starting at 0."""
-    xyz = np.asarray(xyz, dtype=np.float64)
-    if len(xyz) == 0:
-        return np.zeros(0)
-    d = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(d)])
+    def __post_init__(self) -> None:
+        w = "selection.places"
+        one_of(self.mode, PLACE_MODES, f"{w}.mode")
+        for k in ("length_m", "stride_m", "max_offroute_m", "slice_m"):
+            positive(getattr(self, k), f"{w}.{k}")
+        for k in ("length_frames", "stride_frames"):
+            setattr(self, k, positive(getattr(self, k), f"{w}.{k}", integer=True))
 
 
 @dataclass
@@ -224,7 +227,7 @@ def make_segmentation(
 
 def read_logs(path) -> pd.DataFrame:
     """Read a logs.csv (log, env, s_start_m, s_end_m) with validation."""
-    from .fileio import read_table
+    from ..utils.fileio import read_table
 
     df = read_table(path)
     need = ["log", "s_start_m", "s_end_m"]

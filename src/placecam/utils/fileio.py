@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .errors import InputError
+from ..errors import InputError
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+from ..utils.geometry import Pose
 from .dataset import Camera, Frame, Traverse
-from .errors import InputError
-from .geometry import Pose
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +109,28 @@ def read_traverse(path: str | Path, name: str | None = None) -> Traverse:
     )
 
 
+def kapture_sensors(cameras: dict[str, Camera], only: list[str] | None = None):
+    """kapture ``Sensors`` of the cameras (all, or those named in ``only``)."""
+    import kapture
+
+    sensors = kapture.Sensors()
+    for cid in (only if only is not None else list(cameras)):
+        cam = cameras[cid]
+        sensors[cid] = kapture.Camera(cam.model, [cam.width, cam.height, *cam.params.tolist()],
+                                      name=cid)
+    return sensors
+
+
+def kapture_rig(cam_from_rig: dict[str, Pose], rig_id: str | None):
+    """kapture ``Rigs`` holding one rig (``rig_id``, default "rig") of ``cam_from_rig``."""
+    import kapture
+
+    rigs = kapture.Rigs()
+    for cid, p in cam_from_rig.items():
+        rigs[rig_id or "rig", cid] = _pose_to_kapture(p)
+    return rigs
+
+
 def write_traverse(traverse: Traverse, path: str | Path, utc_from_timestamp=None,
                    gnss_frame: str = "local_enu") -> None:
     """Write the traverse's sensors, rig, trajectories, camera and GNSS records as kapture.
@@ -121,17 +143,8 @@ def write_traverse(traverse: Traverse, path: str | Path, utc_from_timestamp=None
     from kapture.io.csv import kapture_to_dir
 
     path = Path(path)
-    sensors = kapture.Sensors()
-    for cid, cam in traverse.cameras.items():
-        sensors[cid] = kapture.Camera(
-            cam.model, [cam.width, cam.height, *cam.params.tolist()], name=cid
-        )
-    rigs = None
-    if traverse.cam_from_rig:
-        rigs = kapture.Rigs()
-        rid = traverse.rig_id or "rig"
-        for cid, p in traverse.cam_from_rig.items():
-            rigs[rid, cid] = _pose_to_kapture(p)
+    sensors = kapture_sensors(traverse.cameras)
+    rigs = kapture_rig(traverse.cam_from_rig, traverse.rig_id) if traverse.cam_from_rig else None
     trajectories = kapture.Trajectories()
     records = kapture.RecordsCamera()
     gnss = kapture.RecordsGnss()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from .kapture_io import kapture_rig, kapture_sensors
 from .results import GPNP
 
 
@@ -26,21 +27,15 @@ def write_kapture_results(df: pd.DataFrame, query, out_dir: Path) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     fr_by_ts = query.frame_by_timestamp()
     for cam, g in df.groupby("camera"):
-        sensors = kapture.Sensors()
         records = kapture.RecordsCamera()
         traj = kapture.Trajectories()
         rigs = None
         if cam == GPNP:
-            rigs = kapture.Rigs()
-            rid = query.rig_id or "rig"
-            for c, p in query.cam_from_rig.items():
-                rigs[rid, c] = kapture.PoseTransform(r=p.qvec.tolist(), t=p.tvec.tolist())
+            rigs = kapture_rig(query.cam_from_rig, query.rig_id)
             used = sorted(query.cam_from_rig)
         else:
             used = [cam]
-        for c in used:
-            k = query.cameras[c]
-            sensors[c] = kapture.Camera(k.model, [k.width, k.height, *k.params.tolist()], name=c)
+        sensors = kapture_sensors(query.cameras, used)
         for r in g.itertuples(index=False):
             fr = fr_by_ts[int(r.timestamp)]
             for c in used:

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
-from .fileio import read_table
+from ..errors import InputError
+from ..utils.fileio import read_table
 
 GPNP = "gpnp"
 POSE_COLUMNS = ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]
@@ -23,6 +23,13 @@ RESULT_COLUMNS = [
 ]
 # Optional columns a pipeline may add: the reason of a failure, the evaluation frame.
 OPTIONAL_COLUMNS = ["error", "frame"]
+
+
+# The recall tolerances (metres, degrees) of the paper and kapture_evaluate.py, and the recall
+# below which a slice counts as failed at each (the paper: 30 / 50 / 70 %). The evaluator, the
+# policies, the report and the CLI all read these defaults from here.
+RECALL_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+FAILURE_RECALL: tuple[float, ...] = (0.30, 0.50, 0.70)
 
 
 def empty_results() -> pd.DataFrame:

@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ..data.results import GPNP, RECALL_THRESHOLDS
+from ..errors import InputError
 from .cost import CostConfig, expected_cost
-from .places import assign_places
-from .results import GPNP
-from .selection import Selection, gather_windows, result_matrices
+from .table import Selection, gather_windows, result_matrices
 
 # Display names, as in the paper's Table I where the policy is the paper's.
 POLICY_NAMES = {
@@ -55,9 +55,7 @@ class PolicyConfig:
     seed: int = 0
     weak_cost: float = 1.0
     min_inliers: int = 30
-    thresholds: list[tuple[float, float]] = field(
-        default_factory=lambda: [(0.25, 2.0), (0.5, 5.0), (5.0, 10.0)]
-    )
+    thresholds: list[tuple[float, float]] = field(default_factory=lambda: list(RECALL_THRESHOLDS))
 
 
 @dataclass
@@ -103,7 +101,7 @@ def build_context(
     g = g[~g.index.duplicated()].reindex(ts)
     has_gpnp = g["camera"].notna().to_numpy()
     prior = frames[["prior_x", "prior_y", "prior_z"]].to_numpy(float)
-    place_idx, _, _ = assign_places(selection.places, prior, selection.config.places.max_offroute_m)
+    place_idx = selection.assign(prior)
     return QueryContext(
         cameras=cams, timestamps=ts, t_err=t_err, r_err=r_err, stats=stats, available=available,
         runtime=runtime,
@@ -255,5 +253,5 @@ def run_policies(ctx: QueryContext, names: list[str] | None = None) -> dict[str,
     names = names or DEFAULT_POLICIES
     unknown = [n for n in names if n not in POLICIES]
     if unknown:
-        raise ValueError(f"unknown policies {unknown}; known: {list(POLICIES)}")
+        raise InputError(f"unknown policies {unknown}; known: {', '.join(POLICIES)}", "policies")
     return {n: POLICIES[n](ctx) for n in names}

@@ -1,0 +1,313 @@
+"""The experiment runner: stages from data to report in one resumable folder.
+
+Each stage has a key (the configuration it depends on plus its inputs' keys); it is skipped
+when its recorded key matches and its outputs exist, so a killed run resumes and a changed
+configuration re-runs only the stages it affects. ``run.json`` records the configuration,
+package versions, seeds and the time of each stage, and is rewritten after every stage.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+
+from .config import QUERY_TRAVERSES, ExperimentConfig, as_plain
+from .errors import InputError, StageError
+from .utils.fileio import write_json
+
+log = logging.getLogger(__name__)
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("placecam", "numpy", "scipy", "pandas", "pycolmap", "poselib", "kapture", "moderngl"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _key(obj) -> str:
+    return hashlib.sha256(json.dumps(as_plain(obj), sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@dataclass
+class Runner:
+    """Runs stages in an experiment folder, skipping those whose key and outputs are unchanged."""
+
+    exp_dir: Path
+    conf: ExperimentConfig
+    echo: Callable[[str], None] = print
+    state: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.exp_dir = Path(self.exp_dir)
+        self.exp_dir.mkdir(parents=True, exist_ok=True)
+        rj = self.exp_dir / "run.json"
+        if rj.exists():
+            try:
+                self.state = json.loads(rj.read_text()).get("stages", {})
+            except json.JSONDecodeError:
+                log.warning("%s is not valid JSON: every stage will run again", rj)
+                self.state = {}
+        self.keys: dict[str, str] = {}
+
+    def save(self) -> None:
+        write_json(self.exp_dir / "run.json", {
+            "config": as_plain(self.conf),
+            "versions": package_versions(),
+            "seeds": {"experiment": self.conf.seed, "data": self.conf.data.seed,
+                      "monte_carlo": self.conf.selection.cost.seed, "random_policy": self.conf.evaluate.seed},
+            "updated": datetime.now(UTC).isoformat(timespec="seconds"),
+            "stages": self.state,
+        })
+
+    def stage(self, name: str, key: dict, deps: list[str], outputs: list[Path], fn: Callable[[], object]):
+        """Run ``fn`` unless the stage's key (config + dependencies) and outputs are unchanged."""
+        # A dependency that ran again (same key, new outputs) changes this key too.
+        k = _key({"key": key, "deps": [(self.keys[d], self.state.get(d, {}).get("finished"))
+                                       for d in deps]})
+        self.keys[name] = k
+        prev = self.state.get(name, {})
+        if prev.get("key") == k and all(Path(p).exists() for p in outputs):
+            self.echo(f"[{name}] up to date")
+            prev["skipped"] = True
+            return None
+        self.echo(f"[{name}] running")
+        t0 = time.perf_counter()
+        try:
+            out = fn()
+        except (InputError, StageError):
+            raise
+        except Exception as exc:
+            raise StageError(f"stage {name} failed: {type(exc).__name__}: {exc}", self.exp_dir) from exc
+        dt = time.perf_counter() - t0
+        missing = [str(p) for p in outputs if not Path(p).exists()]
+        if missing:
+            raise StageError(f"stage {name} did not write {missing}", self.exp_dir)
+        self.state[name] = {"key": k, "seconds": round(dt, 3), "skipped": False,
+                            "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+                            "outputs": [str(Path(p).relative_to(self.exp_dir)) if Path(p).is_relative_to(self.exp_dir) else str(p) for p in outputs]}
+        self.save()
+        self.echo(f"[{name}] done in {dt:.1f} s")
+        return out
+
+
+def traverse_dirs(exp_dir: Path, conf: ExperimentConfig) -> dict[str, Path]:
+    d = conf.data
+    if d.source == "synth":
+        from .synth import SCENARIOS
+
+        if d.scenario not in SCENARIOS:
+            raise InputError(f"unknown scenario {d.scenario!r}; known: {sorted(SCENARIOS)}")
+        names = d.traverses or list(SCENARIOS[d.scenario].traverses)
+        return {t: exp_dir / "data" / t for t in names}
+    out = {t: Path(getattr(d, t)) for t in ("mapping", "training", "query", "query_timegap") if getattr(d, t)}
+    for t, p in out.items():
+        if not (p / "sensors" / "sensors.txt").exists():
+            raise InputError(f"the {t} traverse is not a kapture dataset (no sensors/sensors.txt)", p)
+    return out
+
+
+def logs_path(exp_dir: Path, conf: ExperimentConfig) -> Path | None:
+    if conf.data.source == "synth":
+        return exp_dir / "data" / "logs.csv"
+    return Path(conf.data.logs) if conf.data.logs else None
+
+
+class _Experiment:
+    """One experiment folder: its configuration, stage runner, paths, and a read-once cache."""
+
+    def __init__(self, conf: ExperimentConfig, exp_dir: Path, echo: Callable[[str], None]):
+        self.conf, self.exp = conf, Path(exp_dir)
+        self.run = Runner(self.exp, conf, echo)
+        self.dirs = traverse_dirs(self.exp, conf)
+        for t in ("mapping", "training", "query"):
+            if t not in self.dirs:
+                raise InputError(f"the experiment needs a {t} traverse (data.traverses)", self.exp)
+        self.feats = {t: self.exp / "features" / f"{t}.h5" for t in self.dirs}
+        self.maps = self.exp / "maps"
+        self.results = {t: self.exp / "results" / f"{t}.parquet" for t in self.dirs
+                        if t != "mapping"}
+        self.logs = logs_path(self.exp, conf)
+        if conf.data.source == "kapture" and self.logs is not None and not self.logs.exists():
+            raise InputError("logs file not found", self.logs)
+        self.selection_json = self.exp / "selection.json"
+        self.queries = [t for t in QUERY_TRAVERSES if t in self.results]
+        self._cache: dict = {}
+
+    def once(self, key, fn):
+        """``fn()``, computed at most once per run (and only by a stage that runs)."""
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    def selection(self):
+        from .selection.table import load_selection
+
+        return self.once("selection", lambda: load_selection(self.selection_json))
+
+    def traverse(self, t: str):
+        from .data.kapture_io import read_traverse
+
+        return self.once(("traverse", t), lambda: read_traverse(self.dirs[t]))
+
+    def frames(self, t: str):
+        from .data.frames import frames_from_traverse
+
+        return self.once(("frames", t), lambda: frames_from_traverse(self.traverse(t)))
+
+    def results_table(self, t: str):
+        from .data.results import read_results
+
+        return self.once(("results", t), lambda: read_results(
+            self.results[t], cameras=self.selection().cameras))
+
+    def evaluation(self, t: str):
+        from .evaluate import evaluate
+
+        return self.once(("evaluation", t), lambda: evaluate(
+            self.results_table(t), self.frames(t), self.selection(), self.conf.evaluate,
+            str(self.results[t])))
+
+
+def _data_stage(x: _Experiment) -> None:
+    conf = x.conf
+
+    def make_data():
+        if conf.data.source == "synth":
+            from .synth import generate
+
+            generate(x.exp / "data", scenario=conf.data.scenario, seed=conf.data.seed,
+                     length_m=conf.data.length_m,
+                     size=tuple(conf.data.size) if conf.data.size else None,
+                     traverses=list(x.dirs), gnss_sigma_m=conf.data.gnss_sigma_m,
+                     workers=conf.workers)
+
+    outputs = [p / "sensors" / "records_camera.txt" for p in x.dirs.values()]
+    key = conf.data
+    if conf.data.source == "synth":  # a new version of the world renders other images
+        from .synth.writer import WORLD_VERSION
+
+        key = {"data": conf.data, "world_version": WORLD_VERSION}
+    x.run.stage("data", key, [], outputs, make_data)
+
+
+def _feature_and_map_stages(x: _Experiment) -> None:
+    from . import features, mapping
+
+    conf = x.conf
+    for t, d in x.dirs.items():
+        x.run.stage(f"features_{t}", conf.features, ["data"], [x.feats[t]],
+                    lambda d=d, t=t: features.extract_traverse(
+                        d, x.feats[t], conf=conf.features or None, workers=conf.workers))
+    x.run.stage("maps", conf.mapping, ["features_mapping"], [x.maps / "stats.json"],
+                lambda: mapping.build_maps(x.dirs["mapping"], x.feats["mapping"], x.maps,
+                                           conf=conf.mapping or None))
+
+
+def _localize_stages(x: _Experiment) -> None:
+    from .localize import localize_traverse
+
+    conf = x.conf
+    for t in x.results:
+        key = {"conf": conf.localize, "frame": conf.error_frame, "gpnp": t != "training"}
+        x.run.stage(f"localize_{t}", key, ["maps", f"features_{t}"], [x.results[t]],
+                    lambda t=t: localize_traverse(
+                        maps_dir=x.maps, mapping_dir=x.dirs["mapping"], query_dir=x.dirs[t],
+                        query_features=x.feats[t], mapping_features=x.feats["mapping"],
+                        out=x.results[t], conf=conf.localize or None, workers=conf.workers,
+                        gpnp=t != "training", error_frame=conf.error_frame))
+
+
+def _select_and_evaluate_stages(x: _Experiment) -> None:
+    from .selection.table import learn_selection
+
+    conf = x.conf
+    x.run.stage("select", conf.selection, ["localize_training"],
+                [x.selection_json, x.exp / "selection.parquet"],
+                lambda: learn_selection(x.results["training"], x.dirs["training"], x.exp,
+                                        logs=x.logs, conf=conf.selection))
+    for t in x.queries:
+        x.run.stage(f"evaluate_{t}", conf.evaluate, ["select", f"localize_{t}"],
+                    [x.exp / "eval" / t / "summary.csv"],
+                    lambda t=t: x.evaluation(t).save(x.exp / "eval" / t))
+
+
+def _ablation_stage(x: _Experiment) -> Path:
+    ablation_csv = x.exp / "eval" / "query" / "ablation.csv"
+
+    def make_ablation():
+        from .ablation import ablation
+        from .selection.places import read_logs
+        from .utils.fileio import write_table
+
+        logs = read_logs(x.logs) if x.logs and x.logs.exists() else None
+        ab = ablation(x.results_table("training"), x.frames("training"),
+                      x.results_table("query"), x.frames("query"), x.selection(), logs,
+                      eval_conf=x.conf.evaluate)
+        write_table(ab, ablation_csv)
+
+    if x.conf.ablation:
+        x.run.stage("ablation", {"selection": x.conf.selection, "evaluate": x.conf.evaluate},
+                    ["select", "localize_query"], [ablation_csv], make_ablation)
+    return ablation_csv
+
+
+def _make_report(x: _Experiment, ablation_csv: Path) -> Path:
+    import pandas as pd
+
+    from .report import build_report
+
+    ab = pd.read_csv(ablation_csv) if x.conf.ablation and ablation_csv.exists() else None
+    stats_file = x.maps / "stats.json"
+    ms = json.loads(stats_file.read_text()) if stats_file.exists() else None
+    return build_report(x.exp, {t: x.evaluation(t) for t in x.queries}, x.selection(),
+                        query_datasets={t: x.traverse(t) for t in x.queries}, ablation=ab,
+                        map_stats=ms.get("maps", ms) if isinstance(ms, dict) else None,
+                        run_info={"stages": x.run.state}, title=x.conf.name)
+
+
+def _report_stage(x: _Experiment, ablation_csv: Path) -> Path:
+    report = x.exp / "report.html"
+    deps = ["select", *[f"evaluate_{t}" for t in x.queries]]
+    x.run.stage("report", {"v": 1}, deps + (["ablation"] if x.conf.ablation else []), [report],
+                lambda: _make_report(x, ablation_csv))
+    return report
+
+
+def build_experiment_report(exp_dir: Path, title: str | None = None) -> Path:
+    """The report of a finished experiment folder, from its run.json and its outputs."""
+    from .config import config_from_dict
+    from .utils.fileio import read_json
+
+    rec = read_json(exp_dir / "run.json", "experiment record")
+    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
+        raise InputError("no configuration in it: not a placecam experiment", exp_dir / "run.json")
+    conf = config_from_dict(rec["config"], str(exp_dir / "run.json"))
+    if title:
+        conf.name = title
+    x = _Experiment(conf, exp_dir, lambda s: None)
+    return _make_report(x, exp_dir / "eval" / "query" / "ablation.csv")
+
+
+def run_experiment(conf: ExperimentConfig, exp_dir: str | Path,
+                   echo: Callable[[str], None] = print) -> Path:
+    """Run every stage of the experiment in ``exp_dir``; returns the report's path."""
+    x = _Experiment(conf, Path(exp_dir), echo)
+    _data_stage(x)
+    _feature_and_map_stages(x)
+    _localize_stages(x)
+    _select_and_evaluate_stages(x)
+    report = _report_stage(x, _ablation_stage(x))
+    x.run.save()
+    return report
