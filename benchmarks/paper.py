@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from placecam.api import evaluate_results
+from placecam.api import evaluate
 from placecam.config import preset
 from placecam.data.results import read_results
 from placecam.evaluate import camera_recall, failures_markdown, summary_markdown
@@ -82,7 +82,8 @@ def main() -> None:
     stages = json.loads((exp / "run.json").read_text())["stages"]
     total = sum(v.get("seconds", 0.0) for v in stages.values())
     sel = exp / "selection.json"
-    ev, _ = evaluate_results(exp / "results" / "query.parquet", exp / "data" / "query", sel, exp / "eval" / "query")
+    ev = evaluate(results=exp / "results" / "query.parquet", frames=exp / "data" / "query",
+                  selection=sel, out=exp / "eval" / "query").evaluation
     parts = ["# Results: the paper's experiment on placecam's synthetic world", "",
              f"Produced by `python {os.path.relpath(sys.argv[0], ROOT)} {' '.join(sys.argv[1:])}` "
              f"({a.preset} scenario{f', scaled to {a.length_m / 1000:g} km' if a.length_m else ''}; its stages "
@@ -101,7 +102,8 @@ def main() -> None:
              "## Table I beside the paper (per environment)", "", md_table(table1_side_by_side(ev))]
     tg = exp / "results" / "query_timegap.parquet"
     if tg.exists():
-        ev2, _ = evaluate_results(tg, exp / "data" / "query_timegap", sel, exp / "eval" / "query_timegap")
+        ev2 = evaluate(results=tg, frames=exp / "data" / "query_timegap", selection=sel,
+                       out=exp / "eval" / "query_timegap").evaluation
         parts += ["## Table II: the time-gap query", "", summary_markdown(ev2),
                   "### Beside the paper's Table II", "", md_table(table2_side_by_side(ev2))]
     comp = ev.compute[["name", "cameras_per_frame", "seconds_per_frame"]]

@@ -81,3 +81,46 @@ def test_second_run_skips_every_stage(tiny):
     lines = []
     run_experiment(conf, exp, echo=lines.append)
     assert all("up to date" in ln for ln in lines if ln.startswith("[")), lines
+
+
+def test_the_api_runs_every_stage_as_a_notebook_would(tiny, tmp_path):
+    """The README's notebook: every stage through placecam.api gives the experiment's outputs."""
+    from placecam import api
+    from placecam.data.kapture_io import read_traverse
+
+    exp, _, conf = tiny
+    nb = tmp_path / "nb"
+    data = api.synth(out=nb / "data", scenario="tiny", length_m=conf.data.length_m,
+                     size=tuple(conf.data.size), traverses=["mapping", "training", "query"],
+                     workers=2, progress=False)
+    feats = {t: api.extract_features(traverse=d, out=nb / "features" / f"{t}.h5", workers=2,
+                                     progress=False)
+             for t, d in data.traverses.items()}
+    n_frames = {t: len(read_traverse(d).frames) for t, d in data.traverses.items()}
+    assert {t: (f.num_images, f.num_failed) for t, f in feats.items()} == {
+        t: (4 * n, 0) for t, n in n_frames.items()}
+    maps = api.build_maps(mapping=data.traverses["mapping"], features=feats["mapping"].path,
+                          out=nb / "maps")
+    assert set(maps.stats["maps"]) == {"FL", "FR", "SL", "SR"}
+    res = {t: api.localize(maps_dir=maps.out_dir, query=data.traverses[t],
+                           query_features=feats[t].path, out=nb / "results", workers=2,
+                           gpnp=t != "training", progress=False)
+           for t in ("training", "query")}
+    assert res["query"].path == nb / "results" / "query.parquet"
+    assert len(res["query"].table) == len(pd.read_parquet(exp / "results" / "query.parquet"))
+    sel = api.select(results=res["training"].path, frames=data.traverses["training"], out=nb,
+                     logs=data.paths["logs"], conf=conf.selection)
+    ev = api.evaluate(results=res["query"].path, frames=data.traverses["query"],
+                      selection=sel.paths["json"], out=nb / "eval" / "query", conf=conf.evaluate)
+    rep = api.report(exp_dir=nb)
+    assert rep.path.exists() and rep.path.stat().st_size > 50_000
+    assert (nb / "selection.json").read_bytes() == (exp / "selection.json").read_bytes()
+    s = pd.read_csv(exp / "eval" / "query" / "summary.csv").set_index(["policy", "log",
+                                                                          "threshold"])
+    assert ev.summary.loc["dynamic", ("All", ".25m/2deg")] == pytest.approx(
+        s.loc[("dynamic", "All", ".25m/2deg"), "recall_percent"])
+    got = output_fingerprint(nb)
+    want = output_fingerprint(exp)
+    for k in ("results/query.parquet", "results/training.parquet", "selection.parquet",
+              "eval/query/summary.csv", "eval/query/failures.csv", "maps/FL", "data/query"):
+        assert got[k] == want[k], k

@@ -225,11 +225,13 @@ def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, 
     return EvaluateResult(ev.save(out), ev)
 
 
-def report(*, exp_dir: str | Path, title: str | None = None) -> ReportResult:
-    """(Re)build ``report.html`` of an experiment folder from what its stages wrote."""
+def report(*, exp_dir: str | Path, conf: ExperimentConfig | None = None,
+           title: str | None = None) -> ReportResult:
+    """(Re)build ``report.html`` of an experiment folder from what its stages wrote
+    (configuration: ``conf``, else the folder's run.json, else the defaults)."""
     from .experiment import build_experiment_report
 
-    path = build_experiment_report(Path(exp_dir), title=title)
+    path = build_experiment_report(Path(exp_dir), conf=conf, title=title)
     return ReportResult({"report": path}, path)
 
 

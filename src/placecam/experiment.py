@@ -285,15 +285,31 @@ def _report_stage(x: _Experiment, ablation_csv: Path) -> Path:
     return report
 
 
-def build_experiment_report(exp_dir: Path, title: str | None = None) -> Path:
-    """The report of a finished experiment folder, from its run.json and its outputs."""
-    from .config import config_from_dict
+def build_experiment_report(exp_dir: Path, conf: ExperimentConfig | None = None,
+                            title: str | None = None) -> Path:
+    """The report of an experiment folder from its outputs (``selection.json``, ``results/``,
+    ``eval/``) and configuration: ``conf``, else its run.json, else the defaults with the
+    traverses found under ``data/`` (the layout a notebook run of the API writes)."""
+    from .config import DataConfig, config_from_dict
     from .utils.fileio import read_json
 
-    rec = read_json(exp_dir / "run.json", "experiment record")
-    if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
-        raise InputError("no configuration in it: not a placecam experiment", exp_dir / "run.json")
-    conf = config_from_dict(rec["config"], str(exp_dir / "run.json"))
+    if not exp_dir.is_dir():
+        raise InputError("not an experiment folder", exp_dir)
+    if conf is None and (exp_dir / "run.json").exists():
+        rec = read_json(exp_dir / "run.json", "experiment record")
+        if not isinstance(rec, dict) or not isinstance(rec.get("config"), dict):
+            raise InputError("no configuration in it: not a placecam experiment",
+                             exp_dir / "run.json")
+        conf = config_from_dict(rec["config"], str(exp_dir / "run.json"))
+    if conf is None:
+        found = {t: str(exp_dir / "data" / t) for t in ("mapping", "training", "query",
+                                                        "query_timegap")
+                 if (exp_dir / "data" / t / "sensors").is_dir()
+                 and (t in ("mapping", "training")
+                      or (exp_dir / "results" / f"{t}.parquet").exists())}
+        logs = exp_dir / "data" / "logs.csv"
+        conf = ExperimentConfig(data=DataConfig(source="kapture", **found,
+                                                logs=str(logs) if logs.exists() else None))
     if title:
         conf.name = title
     x = _Experiment(conf, exp_dir, lambda s: None)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..utils.validate import positive
 from .options import out_dir
 
 PRESETS = ("tiny", "demo", "paper")
@@ -57,8 +58,7 @@ def run_cmd(
     is_preset = str(config) in PRESETS and not config.exists()
     conf = preset(str(config)) if is_preset else load_config(config)
     if workers is not None:
-        conf.workers = workers
-        conf.__post_init__()
+        conf.workers = positive(workers, "--workers", integer=True)
     _run(conf, out or Path("experiments") / config.stem)
 
 
@@ -70,8 +70,7 @@ def demo_cmd(
     from ..config import preset
 
     conf = preset("demo")
-    conf.workers = workers
-    conf.__post_init__()
+    conf.workers = positive(workers, "--workers", integer=True)
     _run(conf, out)
 
 

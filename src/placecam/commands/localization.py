@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..utils.validate import one_of
 from .options import deprecated, hidden, json_conf, names, out_dir, with_flags
 
 _CONF = typer.Option(None, "--conf", help="more options: a JSON file or inline JSON.")
@@ -67,12 +68,16 @@ def map_cmd(
     mapping = deprecated(mapping, mapping_m, "--mapping", "-m")
     if mapping is None:
         raise InputError("missing: the kapture mapping dataset", "--mapping")
+    from ..mapping import default_conf
+    from ..utils.conf import merge_conf
+
     out = out_dir(out)
+    c = with_flags(json_conf(conf), min_track_length=min_track_length)
+    merge_conf(default_conf, c, "mapping")  # refused before any work
     fh5 = features or out / "features.h5"
     api.extract_features(traverse=mapping, out=fh5, workers=workers)
-    r = api.build_maps(mapping=mapping, features=fh5, out=out,
-                       conf=with_flags(json_conf(conf), min_track_length=min_track_length),
-                       joint=not per_camera, cameras=names(cameras, "--cameras"))
+    r = api.build_maps(mapping=mapping, features=fh5, out=out, conf=c, joint=not per_camera,
+                       cameras=names(cameras, "--cameras"))
     typer.echo(f"{'map':8s} {'images':>7s} {'points':>8s} {'track':>6s} {'reproj_px':>9s}")
     for name, s in r.stats["maps"].items():
         typer.echo(f"{name:8s} {s['num_images']:7d} {s['num_points3D']:8d} "
@@ -111,6 +116,7 @@ def localize_cmd(
     if maps_dir is None:
         raise InputError("missing: the maps folder of `placecam map`", "--maps-dir")
     error_frame = deprecated(error_frame, frame_old, "--error-frame", "--frame") or "rig"
+    one_of(error_frame, ("rig", "camera"), "--error-frame")
     if selection is not None and selection.is_dir():
         selection = selection / "selection.json"
     r = api.localize(maps_dir=maps_dir, query=query, out=out, mapping=mapping,

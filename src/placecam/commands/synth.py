@@ -46,10 +46,11 @@ def register(app: typer.Typer) -> None:
     ):
         """Render the synthetic route with the four-camera rig, one kapture dataset per traverse."""
         from .. import api
-        from .options import names, out_dir
+        from .options import flag_names, names, out_dir  # noqa: I001
 
-        r = api.synth(out=out_dir(out), scenario=scenario, seed=seed, length_m=length_m,
-                      size=_parse_size(size), traverses=names(traverses, "--traverses"),
-                      progress=not no_progress, gnss_sigma_m=gnss_sigma_m, workers=workers)
+        with flag_names({"scenario": "--scenario", "workers": "--workers"}):
+            r = api.synth(out=out_dir(out), scenario=scenario, seed=seed, length_m=length_m,
+                          size=_parse_size(size), traverses=names(traverses, "--traverses"),
+                          progress=not no_progress, gnss_sigma_m=gnss_sigma_m, workers=workers)
         for name, p in r.paths.items():
             typer.echo(f"{name}: {p}")

@@ -20,8 +20,8 @@ def positive(value, option: str, integer: bool = False, allow_zero: bool = False
         raise InputError(f"must be {kind}, got {value!r}", option)
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
-        raise InputError(f"must be a finite {kind[2:] if integer else 'number'} {bound}, "
-                         f"got {value!r}", option)
+        what = "integer" if integer else "number"
+        raise InputError(f"must be a finite {what} {bound}, got {value!r}", option)
     return int(value) if integer else value
 
 
