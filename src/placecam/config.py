@@ -117,11 +117,17 @@ def _renamed(d: dict, source: str) -> dict:
 def _check_stage_options(conf: ExperimentConfig) -> None:
     """The free-form stage tables, merged over their defaults now: a typo fails before work."""
     from . import features, localize, mapping
+    from .localization.pnp import ESTIMATORS
+    from .localization.priors import PRIOR_MODES
     from .utils.conf import merge_conf
+    from .utils.validate import one_of
 
     merge_conf(features.default_conf, conf.features, "features")
     merge_conf(mapping.default_conf, conf.mapping, "mapping")
-    merge_conf(localize.default_conf, conf.localize, "localize")
+    loc = merge_conf(localize.default_conf, conf.localize, "localize")
+    one_of(loc["prior"], PRIOR_MODES, "localize.prior")
+    for k in ("pnp", "gpnp"):
+        one_of(loc[k]["estimator"], ESTIMATORS, f"localize.{k}.estimator")
 
 
 def config_from_dict(d: dict, source: str = "<config>") -> ExperimentConfig:

@@ -43,7 +43,9 @@ default_conf: dict = {
     "upright": False,
 }
 
-_EXTRACTORS: dict[str, object] = {}
+# This process's SIFT extractors by configuration, keyed with the process id: a forked worker
+# never uses an extractor its parent made (pycolmap objects are not safe to share).
+_EXTRACTORS: dict[tuple[int, str], object] = {}
 
 
 def quiet_colmap() -> None:
@@ -56,7 +58,7 @@ def quiet_colmap() -> None:
 def _extractor(conf: dict):
     import pycolmap
 
-    key = json.dumps(conf, sort_keys=True)
+    key = (os.getpid(), json.dumps(conf, sort_keys=True))
     ex = _EXTRACTORS.get(key)
     if ex is None:
         quiet_colmap()

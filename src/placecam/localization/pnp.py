@@ -13,8 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data.dataset import Camera
+from ..errors import InputError
 from ..utils.conf import merge_conf
 from ..utils.geometry import Pose, from_rigid3d, to_rigid3d
+
+ESTIMATORS = ("pycolmap", "poselib")
 
 default_conf: dict = {
     "estimator": "pycolmap",  # or "poselib" (see benchmarks/bench_localize.py)
@@ -67,6 +70,22 @@ def _colmap_ransac(conf: dict, opts) -> None:
     opts.random_seed = int(conf["seed"])
 
 
+def _fixed_intrinsics():
+    """pycolmap's pose refinement with the camera's intrinsics held fixed."""
+    import pycolmap
+
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.refine_focal_length = False
+    ref.refine_extra_params = False
+    return ref
+
+
+def _poselib_ransac(c: dict) -> dict:
+    """PoseLib's RANSAC options from a pnp configuration."""
+    return {"max_reproj_error": float(c["max_error_px"]), "seed": int(c["seed"]),
+            "max_iterations": int(c["max_num_trials"]), "success_prob": float(c["confidence"])}
+
+
 def _from_rigid3d(r) -> Pose | None:
     try:
         return _checked_pose(from_rigid3d(r))
@@ -92,21 +111,18 @@ def estimate_pose(points2D: np.ndarray, points3D: np.ndarray, camera: Camera,
 
         est = pycolmap.AbsolutePoseEstimationOptions()
         _colmap_ransac(c, est.ransac)
-        ref = pycolmap.AbsolutePoseRefinementOptions()
-        ref.refine_focal_length = False
-        ref.refine_extra_params = False
-        ret = pycolmap.estimate_and_refine_absolute_pose(p2, p3, camera.to_pycolmap(), est, ref)
+        ret = pycolmap.estimate_and_refine_absolute_pose(p2, p3, camera.to_pycolmap(), est,
+                                                         _fixed_intrinsics())
         if ret is None:
             return _checked(None, 0, n, c)
         return _checked(_from_rigid3d(ret["cam_from_world"]), int(ret["num_inliers"]), n, c)
     if c["estimator"] == "poselib":
         import poselib
 
-        ransac = {"max_reproj_error": float(c["max_error_px"]), "seed": int(c["seed"]),
-                  "max_iterations": int(c["max_num_trials"]), "success_prob": float(c["confidence"])}
-        pose, info = poselib.estimate_absolute_pose(p2, p3, camera.to_poselib(), ransac, {})
+        pose, info = poselib.estimate_absolute_pose(p2, p3, camera.to_poselib(),
+                                                    _poselib_ransac(c), {})
         return _checked(_pose_or_none(pose.q, pose.t), int(info.get("num_inliers", 0)), n, c)
-    raise ValueError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)")
+    raise InputError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)", "pnp.estimator")
 
 
 def estimate_generalized_pose(
@@ -128,9 +144,7 @@ def estimate_generalized_pose(
 
         ransac = pycolmap.RANSACOptions()
         _colmap_ransac(c, ransac)
-        ref = pycolmap.AbsolutePoseRefinementOptions()
-        ref.refine_focal_length = False
-        ref.refine_extra_params = False
+        ref = _fixed_intrinsics()
         idx = np.concatenate([np.full(len(p), k) for k, p in enumerate(p2)]).tolist()
         ret = pycolmap.estimate_and_refine_generalized_absolute_pose(
             np.concatenate(p2), np.concatenate(p3), idx, [to_rigid3d(r) for r in rigs],
@@ -141,12 +155,11 @@ def estimate_generalized_pose(
     if c["estimator"] == "poselib":
         import poselib
 
-        ransac = {"max_reproj_error": float(c["max_error_px"]), "seed": int(c["seed"]),
-                  "max_iterations": int(c["max_num_trials"]), "success_prob": float(c["confidence"])}
+        ransac = _poselib_ransac(c)
         exts = [poselib.CameraPose() for _ in rigs]
         for e, r in zip(exts, rigs, strict=True):
             e.q, e.t = r.qvec, r.tvec
         pose, info = poselib.estimate_generalized_absolute_pose(
             p2, p3, exts, [cm.to_poselib() for cm in cams], ransac, {})
         return _checked(_pose_or_none(pose.q, pose.t), int(info.get("num_inliers", 0)), n, c)
-    raise ValueError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)")
+    raise InputError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)", "pnp.estimator")
