@@ -42,38 +42,47 @@ def test_kapture_source_requires_its_traverses(tmp_path):
         load_config(p)
 
 
-def test_stage_is_skipped_when_key_and_outputs_are_unchanged(tmp_path):
+def test_a_stage_runs_exactly_when_its_configuration_inputs_or_dependencies_change(tmp_path):
     calls = []
-    out = tmp_path / "a.txt"
+    out, out_b = tmp_path / "a.txt", tmp_path / "b.txt"
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "records.txt").write_text("1, FL, FL/1.jpg\n")
 
     def fn():
-        calls.append(1)
+        calls.append("a")
         out.write_text("x")
 
-    conf = preset("tiny")
-    r = Runner(tmp_path, conf, echo=lambda s: None)
-    r.stage("a", {"v": 1}, [], [out], fn)
-    r = Runner(tmp_path, conf, echo=lambda s: None)  # a new run reads run.json
-    r.stage("a", {"v": 1}, [], [out], fn)
-    assert len(calls) == 1
-    r.stage("a", {"v": 2}, [], [out], fn)  # changed configuration re-runs
-    assert len(calls) == 2
-    out.unlink()  # missing output re-runs
-    r.stage("a", {"v": 2}, [], [out], fn)
-    assert len(calls) == 3
-    out_b = tmp_path / "b.txt"
-    r.stage("b", {}, ["a"], [out_b], lambda: out_b.write_text("b"))
-    assert (tmp_path / "run.json").exists()
-    # when a dependency runs again, the stages after it run again too
-    import time as _t
+    def fn_b():
+        calls.append("b")
+        out_b.write_text("b")
 
-    _t.sleep(1.1)
-    out.unlink()
-    r.stage("a", {"v": 2}, [], [out], fn)
-    before = r.state["b"]["finished"]
-    _t.sleep(1.1)
-    r.stage("b", {}, ["a"], [out_b], lambda: out_b.write_text("b"))
-    assert r.state["b"]["finished"] != before
+    conf = preset("tiny")
+
+    def both(key, r=None):
+        r = r or Runner(tmp_path, conf, echo=lambda s: None)
+        r.stage("a", key, [], [out], fn, inputs={"data": data})
+        r.stage("b", {}, ["a"], [out_b], fn_b)
+        return r
+
+    both({"v": 1})
+    assert calls == ["a", "b"]
+    both({"v": 1})  # a new run reads run.json: nothing changed
+    assert calls == ["a", "b"]
+    both({"v": 2})  # configuration changed: a, and b after it
+    assert calls == ["a", "b", "a", "b"]
+    (data / "records.txt").write_text("1, FL, FL/2.jpg\n")  # the input's content changed
+    both({"v": 2})
+    assert calls[-2:] == ["a", "b"] and len(calls) == 6
+    out.unlink()  # a missing output re-runs its stage; same key, so b stays up to date
+    both({"v": 2})
+    assert calls[-1] == "a" and len(calls) == 7
+    lines = []
+    r = Runner(tmp_path, conf, echo=lines.append, dry_run=True)
+    (data / "extra.txt").write_text("new")
+    both({"v": 2}, r)
+    assert lines == ["[a] would run: its input changed: data", "[b] would run: after a"]
+    assert len(calls) == 7  # a dry run runs nothing
 
 
 def test_report_and_ablation_on_the_example_tables(tmp_path):

@@ -235,12 +235,15 @@ def report(*, exp_dir: str | Path, conf: ExperimentConfig | None = None,
     return ReportResult({"report": path}, path)
 
 
-def run_experiment(*, conf: ExperimentConfig, out: str | Path, echo=print) -> ExperimentResult:
-    """Every stage of an experiment in one resumable folder: data to report."""
+def run_experiment(*, conf: ExperimentConfig, out: str | Path, echo=print,
+                   dry_run: bool = False) -> ExperimentResult:
+    """Every stage of an experiment in one resumable folder: data to report.
+
+    ``dry_run``: print which stages would run and why (``echo``), and run none."""
     from .experiment import run_experiment as run
 
     out = Path(out)
-    path = run(conf, out, echo=echo)
+    path = run(conf, out, echo=echo, dry_run=dry_run)
     return ExperimentResult({"report": path, "run": out / "run.json"}, out, path)
 
 

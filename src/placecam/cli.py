@@ -85,8 +85,9 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except OSError as exc:  # the OS refused a file: the message names it
-        name = exc.filename or ""
-        _fail(f"{name}: {exc.strerror or exc}" if name else str(exc), 2, verbose)
+        from .utils.fileio import os_error
+
+        _fail(str(os_error(exc, exc.filename)) if exc.filename else str(exc), 2, verbose)
     except Exception as exc:  # a bug: one line, the traceback with -v
         _fail(f"internal error: {type(exc).__name__}: {exc} (run with -v for the traceback)",
               1, verbose)

@@ -42,16 +42,25 @@ def _key(obj) -> str:
 
 @dataclass
 class Runner:
-    """Runs stages in an experiment folder, skipping those whose key and outputs are unchanged."""
+    """Runs stages in an experiment folder, each keyed by what it consumed.
+
+    A stage's key is a hash of its configuration, the content identity of its inputs
+    (:func:`placecam.utils.fingerprint.identity`: kapture text files, each image's size and
+    modification time) and the keys of the stages it depends on. It runs exactly when its key
+    changed or an output is missing; ``dry_run`` says which stages would run and why, and runs
+    none.
+    """
 
     exp_dir: Path
     conf: ExperimentConfig
     echo: Callable[[str], None] = print
     state: dict = field(default_factory=dict)
+    dry_run: bool = False
 
     def __post_init__(self) -> None:
         self.exp_dir = Path(self.exp_dir)
-        self.exp_dir.mkdir(parents=True, exist_ok=True)
+        if not self.dry_run:
+            self.exp_dir.mkdir(parents=True, exist_ok=True)
         rj = self.exp_dir / "run.json"
         if rj.exists():
             try:
@@ -60,8 +69,12 @@ class Runner:
                 log.warning("%s is not valid JSON: every stage will run again", rj)
                 self.state = {}
         self.keys: dict[str, str] = {}
+        self.pending: set[str] = set()  # dry run: stages that would run
+        self._ids: dict[str, str] = {}
 
     def save(self) -> None:
+        if self.dry_run:
+            return
         write_json(self.exp_dir / "run.json", {
             "config": as_plain(self.conf),
             "versions": package_versions(),
@@ -71,18 +84,58 @@ class Runner:
             "stages": self.state,
         })
 
-    def stage(self, name: str, key: dict, deps: list[str], outputs: list[Path], fn: Callable[[], object]):
-        """Run ``fn`` unless the stage's key (config + dependencies) and outputs are unchanged."""
-        # A dependency that ran again (same key, new outputs) changes this key too.
-        k = _key({"key": key, "deps": [(self.keys[d], self.state.get(d, {}).get("finished"))
-                                       for d in deps]})
-        self.keys[name] = k
+    def identity(self, path: Path | None) -> str:
+        """Content identity of an input (computed once per run and path)."""
+        from .utils.fingerprint import identity
+
+        if path is None:
+            return "none"
+        k = str(path)
+        if k not in self._ids:
+            self._ids[k] = identity(path)
+        return self._ids[k]
+
+    def _why(self, name: str, record: dict, outputs: list[Path]) -> str | None:
+        """Why a stage must run (None: it is up to date)."""
         prev = self.state.get(name, {})
-        if prev.get("key") == k and all(Path(p).exists() for p in outputs):
+        if not prev.get("key"):
+            return "never ran"
+        if prev.get("config") != record["config"]:
+            return "its configuration changed"
+        changed = [k for k, v in record["inputs"].items() if prev.get("inputs", {}).get(k) != v]
+        if changed:
+            return f"its input changed: {', '.join(changed)}"
+        deps = [d for d, v in record["deps"].items() if prev.get("deps", {}).get(d) != v]
+        if deps:
+            return f"{', '.join(deps)} changed"
+        missing = [str(p) for p in outputs if not Path(p).exists()]
+        if missing:
+            return f"outputs missing: {', '.join(missing)}"
+        return None if prev.get("key") == record["key"] else "its key changed"
+
+    def stage(self, name: str, key, deps: list[str], outputs: list[Path],
+              fn: Callable[[], object], inputs: dict[str, Path | None] | None = None):
+        """Run ``fn`` unless the stage's key (config, inputs, dependencies) and outputs are
+        unchanged."""
+        record = {"config": _key(key),
+                  "inputs": {k: self.identity(p) for k, p in (inputs or {}).items()},
+                  "deps": {d: self.keys[d] for d in deps}}
+        record["key"] = _key(record)
+        self.keys[name] = record["key"]
+        after = [d for d in deps if d in self.pending]
+        why = f"after {', '.join(after)}" if after else self._why(name, record, outputs)
+        if why is None:
             self.echo(f"[{name}] up to date")
-            prev["skipped"] = True
+            self.state[name]["skipped"] = True
             return None
-        self.echo(f"[{name}] running")
+        if self.dry_run:
+            self.pending.add(name)
+            self.echo(f"[{name}] would run: {why}")
+            return None
+        self.echo(f"[{name}] running ({why})")
+        return self._run(name, record, outputs, fn)
+
+    def _run(self, name: str, record: dict, outputs: list[Path], fn: Callable[[], object]):
         t0 = time.perf_counter()
         try:
             out = fn()
@@ -94,12 +147,17 @@ class Runner:
         missing = [str(p) for p in outputs if not Path(p).exists()]
         if missing:
             raise StageError(f"stage {name} did not write {missing}", self.exp_dir)
-        self.state[name] = {"key": k, "seconds": round(dt, 3), "skipped": False,
+        self._ids.clear()  # a stage may have changed what later stages read
+        self.state[name] = {**record, "seconds": round(dt, 3), "skipped": False,
                             "finished": datetime.now(UTC).isoformat(timespec="seconds"),
-                            "outputs": [str(Path(p).relative_to(self.exp_dir)) if Path(p).is_relative_to(self.exp_dir) else str(p) for p in outputs]}
+                            "outputs": [_relative(p, self.exp_dir) for p in outputs]}
         self.save()
         self.echo(f"[{name}] done in {dt:.1f} s")
         return out
+
+
+def _relative(p: Path, root: Path) -> str:
+    return str(Path(p).relative_to(root)) if Path(p).is_relative_to(root) else str(p)
 
 
 def traverse_dirs(exp_dir: Path, conf: ExperimentConfig) -> dict[str, Path]:
@@ -127,9 +185,10 @@ def logs_path(exp_dir: Path, conf: ExperimentConfig) -> Path | None:
 class _Experiment:
     """One experiment folder: its configuration, stage runner, paths, and a read-once cache."""
 
-    def __init__(self, conf: ExperimentConfig, exp_dir: Path, echo: Callable[[str], None]):
+    def __init__(self, conf: ExperimentConfig, exp_dir: Path, echo: Callable[[str], None],
+                 dry_run: bool = False):
         self.conf, self.exp = conf, Path(exp_dir)
-        self.run = Runner(self.exp, conf, echo)
+        self.run = Runner(self.exp, conf, echo, dry_run=dry_run)
         self.dirs = traverse_dirs(self.exp, conf)
         for t in ("mapping", "training", "query"):
             if t not in self.dirs:
@@ -209,10 +268,13 @@ def _feature_and_map_stages(x: _Experiment) -> None:
     for t, d in x.dirs.items():
         x.run.stage(f"features_{t}", conf.features, ["data"], [x.feats[t]],
                     lambda d=d, t=t: features.extract_traverse(
-                        d, x.feats[t], conf=conf.features or None, workers=conf.workers))
+                        d, x.feats[t], conf=conf.features or None, workers=conf.workers,
+                        replace=True),
+                    inputs={t: d})
     x.run.stage("maps", conf.mapping, ["features_mapping"], [x.maps / "stats.json"],
                 lambda: mapping.build_maps(x.dirs["mapping"], x.feats["mapping"], x.maps,
-                                           conf=conf.mapping or None))
+                                           conf=conf.mapping or None),
+                inputs={"mapping": x.dirs["mapping"]})
 
 
 def _localize_stages(x: _Experiment) -> None:
@@ -226,7 +288,8 @@ def _localize_stages(x: _Experiment) -> None:
                         maps_dir=x.maps, mapping_dir=x.dirs["mapping"], query_dir=x.dirs[t],
                         query_features=x.feats[t], mapping_features=x.feats["mapping"],
                         out=x.results[t], conf=conf.localize or None, workers=conf.workers,
-                        gpnp=t != "training", error_frame=conf.error_frame))
+                        gpnp=t != "training", error_frame=conf.error_frame),
+                    inputs={t: x.dirs[t]})
 
 
 def _select_and_evaluate_stages(x: _Experiment) -> None:
@@ -236,11 +299,13 @@ def _select_and_evaluate_stages(x: _Experiment) -> None:
     x.run.stage("select", conf.selection, ["localize_training"],
                 [x.selection_json, x.exp / "selection.parquet"],
                 lambda: learn_selection(x.results["training"], x.dirs["training"], x.exp,
-                                        logs=x.logs, conf=conf.selection))
+                                        logs=x.logs, conf=conf.selection),
+                inputs={"training": x.dirs["training"], "logs": x.logs})
     for t in x.queries:
         x.run.stage(f"evaluate_{t}", conf.evaluate, ["select", f"localize_{t}"],
                     [x.exp / "eval" / t / "summary.csv"],
-                    lambda t=t: x.evaluation(t).save(x.exp / "eval" / t))
+                    lambda t=t: x.evaluation(t).save(x.exp / "eval" / t),
+                    inputs={t: x.dirs[t]})
 
 
 def _ablation_stage(x: _Experiment) -> Path:
@@ -317,9 +382,11 @@ def build_experiment_report(exp_dir: Path, conf: ExperimentConfig | None = None,
 
 
 def run_experiment(conf: ExperimentConfig, exp_dir: str | Path,
-                   echo: Callable[[str], None] = print) -> Path:
-    """Run every stage of the experiment in ``exp_dir``; returns the report's path."""
-    x = _Experiment(conf, Path(exp_dir), echo)
+                   echo: Callable[[str], None] = print, dry_run: bool = False) -> Path:
+    """Run every stage of the experiment in ``exp_dir``; returns the report's path.
+
+    ``dry_run``: say which stages would run and why, and run none."""
+    x = _Experiment(conf, Path(exp_dir), echo, dry_run)
     _data_stage(x)
     _feature_and_map_stages(x)
     _localize_stages(x)

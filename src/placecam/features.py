@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -126,19 +127,35 @@ def extract_image(path: str | Path, conf: dict | None = None) -> dict:
     return extract_array(read_gray(path), conf)
 
 
-def _extract_job(args) -> tuple[str, dict | None, str | None]:
-    name, path, conf = args
+def image_source(path: str | Path) -> str:
+    """The identity of an image file for the features cache: its size and modification time
+    (``missing`` when there is no file), so a changed or restored image is extracted again."""
     try:
-        return name, extract_image(path, conf), None
+        st = os.stat(path)
+    except FileNotFoundError:
+        return "missing"
+    except OSError as exc:
+        return f"unreadable: {exc.strerror}"
+    return f"{st.st_size}:{st.st_mtime_ns}"
+
+
+def _extract_job(args) -> tuple[str, dict | None, str | None, str]:
+    name, path, conf, source = args
+    try:
+        return name, extract_image(path, conf), None, source
     except Exception as exc:  # one broken image must not stop the run
-        return name, None, f"{type(exc).__name__}: {exc}"
+        return name, None, f"{type(exc).__name__}: {exc}", source
 
 
-def write_features(f, name: str, feats: dict | None, error: str | None = None) -> None:
-    """Write one image's features (or its failure) into an open h5py File."""
+def write_features(f, name: str, feats: dict | None, error: str | None = None,
+                   source: str | None = None) -> None:
+    """Write one image's features (or its failure) into an open h5py File; ``source`` is the
+    image file's identity (:func:`image_source`) the features were extracted from."""
     if name in f:
         del f[name]
     g = f.create_group(name)
+    if source is not None:
+        g.attrs["source"] = source
     if feats is None:
         g.attrs["error"] = error or "unknown error"
         return
@@ -188,6 +205,86 @@ def list_images(f) -> dict[str, str | None]:
     return out
 
 
+def _jobs(traverse_dir, conf: dict, cameras) -> list[tuple]:
+    from .data.kapture_io import read_traverse
+
+    tr = read_traverse(traverse_dir)
+    cams = set(cameras) if cameras is not None else None
+    jobs = []
+    for fr in tr.frames:
+        for cam, name in sorted(fr.images.items()):
+            if cams is None or cam in cams:
+                path = tr.image_path(fr, cam)
+                jobs.append((name, str(path), conf, image_source(path)))
+    return jobs
+
+
+def _stale(f, jobs: list[tuple]) -> list[tuple]:
+    """The jobs whose image is not in the file, or whose image file changed since."""
+    done = list_images(f)
+    todo, changed = [], 0
+    for j in jobs:
+        if j[0] not in done:
+            todo.append(j)
+            continue
+        stored = f[j[0]].attrs.get("source")
+        if stored is not None and str(stored) != j[3]:  # files of older releases have none
+            todo.append(j)
+            changed += 1
+    if changed:
+        log.warning("%s: %d images changed (or appeared) since their features were stored: "
+                    "extracting them again", f.filename, changed)
+    return todo
+
+
+def _open_features(out_h5: Path, conf: dict, replace: bool):
+    """The features file opened for appending, its configuration checked (or replaced)."""
+    import h5py
+
+    out_h5.parent.mkdir(parents=True, exist_ok=True)
+    if replace and out_h5.exists():
+        with h5py.File(out_h5, "r") as f:
+            old = f.attrs.get("conf")
+        if old is not None and json.loads(old) != conf:
+            log.warning("%s: extracted with another configuration: starting over", out_h5)
+            out_h5.unlink()
+    try:
+        f = h5py.File(out_h5, "a")
+    except OSError as exc:
+        raise InputError(f"cannot open the features file for writing: {_os_reason(exc)}",
+                         out_h5) from exc
+    old = f.attrs.get("conf")
+    if old is not None and json.loads(old) != conf and len(f.keys()):
+        f.close()
+        raise InputError(
+            f"the file holds features extracted with another configuration ({old}); "
+            "delete it or choose another output", out_h5)
+    f.attrs["conf"] = json.dumps(conf, sort_keys=True)
+    f.attrs["placecam_features"] = 1
+    return f
+
+
+def _os_reason(exc: OSError) -> str:
+    """The OS's reason in a (possibly HDF5-wrapped) OSError, e.g. 'no space left on device'."""
+    import re
+
+    m = re.search(r"errno = (\d+)", str(exc))
+    code = int(m.group(1)) if m else exc.errno
+    return os.strerror(code).lower() if code else str(exc).splitlines()[0]
+
+
+def _check_space(path: Path, feats: dict | None) -> None:
+    """Refuse a write the disk cannot hold, before HDF5 starts it: a write that fails half-way
+    leaves HDF5 in a state that can crash the process when the file is closed."""
+    need = 4 * sum(np.asarray(v).nbytes for k, v in (feats or {}).items() if k != "image_size")
+    need += 1 << 20  # metadata, B-tree nodes
+    free = shutil.disk_usage(path.parent).free
+    if free < need:
+        raise InputError(f"no space left on device ({free / 2**20:.1f} MiB free; the next "
+                         f"image needs about {need / 2**20:.1f} MiB); free some and rerun: "
+                         "finished images are kept", path)
+
+
 @one_blas_thread
 def extract_traverse(
     traverse_dir: str | Path,
@@ -196,66 +293,47 @@ def extract_traverse(
     workers: int = 1,
     cameras: Iterable[str] | None = None,
     progress: bool = True,
+    replace: bool = False,
 ) -> Path:
     """Extract features of every image of a kapture traverse into ``out_h5``.
 
-    Images already in the file (features or a recorded failure) are skipped, so a killed run
-    resumes; the file is flushed after every image. ``workers`` > 1 uses a process pool.
-    Returns ``out_h5``.
+    Images already in the file (features or a recorded failure) whose file is unchanged are
+    skipped, so a killed run resumes; the file is flushed after every image and only this
+    process writes it. ``workers`` > 1 uses a process pool, started before the file is opened
+    (no worker holds it). A file of another configuration is an error, or, with ``replace``
+    (the experiment runner), started over. Returns ``out_h5``.
     """
-    import h5py
     from tqdm import tqdm
-
-    from .data.kapture_io import read_traverse
 
     conf = merge_conf(default_conf, conf, "features")
     if conf["type"] != "sift":
         raise InputError(f"unknown feature type {conf['type']!r} (use 'sift', or import kapture "
-                         "features with import_kapture_features)", "conf")
-    tr = read_traverse(traverse_dir)
-    cams = set(cameras) if cameras is not None else None
-    jobs = []
-    for fr in tr.frames:
-        for cam, name in sorted(fr.images.items()):
-            if cams is None or cam in cams:
-                jobs.append((name, str(tr.image_path(fr, cam)), conf))
+                         "features with import_kapture_features)", "features.type")
+    jobs = _jobs(traverse_dir, conf, cameras)
     out_h5 = Path(out_h5)
-    out_h5.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(out_h5, "a") as f:
-        old = f.attrs.get("conf")
-        if old is not None and json.loads(old) != conf and len(f.keys()):
-            raise InputError(
-                f"the file holds features extracted with another configuration ({old}); "
-                "delete it or choose another output", out_h5)
-        f.attrs["conf"] = json.dumps(conf, sort_keys=True)
-        f.attrs["placecam_features"] = 1
-        done = list_images(f)
-        todo = [j for j in jobs if j[0] not in done]
-        log.info("%s: %d images, %d to extract", traverse_dir, len(jobs), len(todo))
-        bar = tqdm(total=len(todo), desc="features", unit="img", disable=not progress)
-        n_fail = 0
-
-        def store(res):
-            nonlocal n_fail
-            name, feats, err = res
-            if err is not None:
-                n_fail += 1
-                log.warning("%s: %s", name, err)
-            write_features(f, name, feats, err)
-            f.flush()
-            bar.update(1)
-
-        if workers <= 1 or len(todo) < 2:
-            for j in todo:
-                store(_extract_job(j))
-        else:
-            pool = process_pool(workers, quiet_colmap)
-            try:
-                for res in pool.map(_extract_job, todo, chunksize=8):
-                    store(res)
-            finally:
-                pool.shutdown(wait=True)  # never terminate: glog would dump stacks
-        bar.close()
+    pool = process_pool(workers, quiet_colmap) if workers > 1 and len(jobs) > 1 else None
+    n_fail = 0
+    try:
+        with _open_features(out_h5, conf, replace) as f:
+            todo = _stale(f, jobs)
+            log.info("%s: %d images, %d to extract", traverse_dir, len(jobs), len(todo))
+            bar = tqdm(total=len(todo), desc="features", unit="img", disable=not progress)
+            results = (pool.map(_extract_job, todo, chunksize=8) if pool and len(todo) > 1
+                       else map(_extract_job, todo))
+            for name, feats, err, source in results:
+                if err is not None:
+                    n_fail += 1
+                    log.warning("%s: %s", name, err)
+                _check_space(out_h5, feats)
+                write_features(f, name, feats, err, source)
+                f.flush()
+                bar.update(1)
+            bar.close()
+    except OSError as exc:
+        raise InputError(_os_reason(exc), out_h5) from exc
+    finally:
+        if pool is not None:  # close and join, never terminate: glog would dump stacks
+            pool.shutdown(wait=True, cancel_futures=True)
     if n_fail:
         log.warning("%s: %d images failed (reasons stored in %s)", traverse_dir, n_fail, out_h5)
     return out_h5

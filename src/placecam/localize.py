@@ -42,7 +42,8 @@ from .localization.frame import FrameJob, FrameLocalizer, LocalizerContext
 from .localization.maps import CameraMap, NameCamera, load_maps
 from .localization.priors import frame_priors
 from .utils.conf import merge_conf
-from .utils.fileio import write_table
+from .utils.fileio import os_error, write_table
+from .utils.fingerprint import identity
 from .utils.parallel import limit_blas_threads, one_blas_thread, process_pool
 
 log = logging.getLogger(__name__)
@@ -181,9 +182,13 @@ def plan(*, maps_dir: Path, mapping_dir: Path | None, query_dir: Path,
                            query_features=qf, query_names=qnames, traverse=query.name,
                            cameras=query.cameras, cam_from_rig=cam_from_rig,
                            error_frame=error_frame)
+    # What the finished frames of a checkpoint were computed from, by content: a checkpoint of
+    # other maps, another query or other features is discarded.
     key = checkpoint.conf_key(conf, {
-        "maps": str(maps_dir.resolve()), "query": str(Path(query_dir).resolve()),
-        "selection": None if selection is None else str(selection), "gpnp": gpnp,
+        "maps": identity(maps_dir), "query": identity(query_dir),
+        "query_features": identity(qf) if qf is not None else None,
+        "mapping_features": identity(mapping_features),
+        "selection": None if selection is None else identity(selection), "gpnp": gpnp,
         "frame": error_frame, "cameras": cams,
         "timestamps": None if timestamps is None else sorted(timestamps)})
     jobs = _jobs(query, cams, chosen, priors, prior_kind, gpnp, cam_from_rig)
@@ -210,7 +215,6 @@ def _localize_in_worker(job: FrameJob) -> list[dict]:
 
 def run(p: Plan, workers: int = 1, progress: bool = True) -> dict[int, list[dict]]:
     """Localize every job not yet in the checkpoint; returns rows per timestamp (all jobs)."""
-    import pycolmap
     from tqdm import tqdm
 
     ckpt = p.checkpoint_path
@@ -220,38 +224,44 @@ def run(p: Plan, workers: int = 1, progress: bool = True) -> dict[int, list[dict
         checkpoint.start_checkpoint(ckpt, p.key)
     log.info("%s: %d frames, %d to localize", p.query.root, len(p.jobs), len(todo))
     bar = tqdm(total=len(todo), desc="localize", unit="frame", disable=not progress)
-    with open(ckpt, "a", encoding="utf-8") as fh:
+    # The pool starts before the checkpoint is opened: no worker holds a file of the parent's.
+    pool = process_pool(workers, _init_worker, (p.context, p.maps)) if (
+        workers > 1 and len(todo) >= 2) else None
+    try:
+        with open(ckpt, "a", encoding="utf-8") as fh:
 
-        def store(rows: list[dict], ts: int) -> None:
-            done[ts] = rows
-            fh.write(checkpoint.checkpoint_line(ts, rows))
-            fh.flush()
-            bar.update(1)
+            def store(rows: list[dict], ts: int) -> None:
+                done[ts] = rows
+                fh.write(checkpoint.checkpoint_line(ts, rows))
+                fh.flush()
+                bar.update(1)
 
-        if workers <= 1 or len(todo) < 2:
-            _init_worker(p.context, p.maps)
-            loc = _WORKER.pop()
-            pycolmap.set_random_seed(int(p.context.conf["pnp"]["seed"]))
-            try:
-                for j in todo:
-                    store(loc.localize(j), j.timestamp)
-            finally:
-                loc.close()
-        else:
-            _run_pool(p, todo, workers, store)
+            if pool is None:
+                _run_here(p, todo, store)
+            else:
+                futs = {pool.submit(_localize_in_worker, j): j.timestamp for j in todo}
+                for fu in as_completed(futs):
+                    store(fu.result(), futs[fu])
+    except OSError as exc:  # disk full, read-only: what is in the checkpoint is kept
+        raise os_error(exc, ckpt) from exc
+    finally:
+        if pool is not None:  # close and join; never terminate (glog stack dumps)
+            pool.shutdown(wait=True, cancel_futures=True)
     bar.close()
     return done
 
 
-def _run_pool(p: Plan, todo: list[FrameJob], workers: int,
-              store: Callable[[list[dict], int], None]) -> None:
-    pool = process_pool(workers, _init_worker, (p.context, p.maps))
+def _run_here(p: Plan, todo: list[FrameJob], store: Callable[[list[dict], int], None]) -> None:
+    import pycolmap
+
+    _init_worker(p.context, p.maps)
+    loc = _WORKER.pop()
+    pycolmap.set_random_seed(int(p.context.conf["pnp"]["seed"]))
     try:
-        futs = {pool.submit(_localize_in_worker, j): j.timestamp for j in todo}
-        for fu in as_completed(futs):
-            store(fu.result(), futs[fu])
+        for j in todo:
+            store(loc.localize(j), j.timestamp)
     finally:
-        pool.shutdown(wait=True)  # close and join; never terminate (glog stack dumps)
+        loc.close()
 
 
 def assemble(p: Plan, done: dict[int, list[dict]], write_kapture: bool = True) -> pd.DataFrame:

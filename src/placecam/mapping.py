@@ -29,9 +29,11 @@ import numpy as np
 from .errors import InputError, StageError
 from .features import quiet_colmap, read_features
 from .localization import matching, pairs
+from .localization.frame import size_mismatch
 from .localization.maps import write_index
 from .utils.conf import merge_conf
 from .utils.fileio import write_json
+from .utils.fingerprint import identity
 from .utils.geometry import to_rigid3d
 from .utils.parallel import one_blas_thread
 
@@ -79,6 +81,10 @@ def _collect_images(traverse, features_h5, cameras):
                     continue
                 except StageError as exc:
                     skipped.append((name, str(exc)))
+                    continue
+                bad_size = size_mismatch(feats, traverse.cameras[cam])
+                if bad_size:
+                    skipped.append((name, bad_size))
                     continue
                 out.append({"name": name, "camera": cam, "pose": pose, "feats": feats})
     for name, why in skipped:
@@ -257,13 +263,14 @@ def build_maps(
                          mapping_dir)
     mode = JOINT if joint else "per_camera"
     stats_path = out_dir / "stats.json"
+    inputs = {"mapping": identity(mapping_dir), "features": identity(features_h5)}
     stats = {"mode": mode, "conf": conf, "cameras": cams,
              "mapping_dir": str(mapping_dir.resolve()),
-             "features_h5": str(Path(features_h5).resolve()), "maps": {}}
-    if stats_path.exists():
-        old = json.loads(stats_path.read_text())
-        if old.get("mode") == mode and old.get("conf") == json.loads(json.dumps(conf)):
-            stats["maps"] = old.get("maps", {})
+             "features_h5": str(Path(features_h5).resolve()), "inputs": inputs, "maps": {}}
+    old = _previous_stats(stats_path)
+    if (old.get("mode") == mode and old.get("conf") == json.loads(json.dumps(conf))
+            and old.get("inputs") == inputs and isinstance(old.get("maps"), dict)):
+        stats["maps"] = old["maps"]  # models of the same inputs and options are kept
     groups = {JOINT: cams} if joint else {c: [c] for c in cams}
     for name, group in groups.items():
         if name in stats["maps"] and (out_dir / name / "index.h5").exists():
@@ -273,6 +280,20 @@ def build_maps(
         write_json(stats_path, stats)
     write_json(stats_path, stats)
     return stats
+
+
+def _previous_stats(path: Path) -> dict:
+    """The stats.json of an earlier run ({} if none, or if it cannot be trusted)."""
+    if not path.exists():
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        old = None
+    if not isinstance(old, dict):
+        log.warning("%s is not a maps statistics file: every model is built again", path)
+        return {}
+    return old
 
 
 def maps_inputs(maps_dir: Path, mapping: str | Path | None, features: str | Path | None

@@ -40,17 +40,19 @@ def _finish(exp: Path, report: Path, conf) -> None:
     typer.echo(f"\nReport: {report}")
 
 
-def _run(conf, out: Path) -> None:
+def _run(conf, out: Path, dry_run: bool = False) -> None:
     from .. import api
 
-    r = api.run_experiment(conf=conf, out=out_dir(out), echo=typer.echo)
-    _finish(r.exp_dir, r.report, conf)
+    r = api.run_experiment(conf=conf, out=out_dir(out), echo=typer.echo, dry_run=dry_run)
+    if not dry_run:
+        _finish(r.exp_dir, r.report, conf)
 
 
 def run_cmd(
     config: Path = typer.Argument(..., help="Experiment configuration (TOML), or a preset name: tiny, demo, paper."),
     out: Path = typer.Option(None, "--out", "-o", help="Experiment folder (default: experiments/<config name>)."),
     workers: int = typer.Option(None, help="Worker processes (default: the configuration's)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Say which stages would run and why; run none."),
 ) -> None:
     """Run an experiment: data -> features -> maps -> localize -> select -> evaluate -> report."""
     from ..config import load_config, preset
@@ -59,7 +61,7 @@ def run_cmd(
     conf = preset(str(config)) if is_preset else load_config(config)
     if workers is not None:
         conf.workers = positive(workers, "--workers", integer=True)
-    _run(conf, out or Path("experiments") / config.stem)
+    _run(conf, out or Path("experiments") / config.stem, dry_run)
 
 
 def demo_cmd(

@@ -75,6 +75,16 @@ def correspondences(feats: dict, cmap: CameraMap, prior_xy: np.ndarray, conf: di
     return feats["keypoints"][u[:, 0]].astype(np.float64), cmap.points3D[u[:, 1]], u[:, 0]
 
 
+def size_mismatch(feats: dict, camera: Camera) -> str | None:
+    """Why an image's features cannot be used with its camera's intrinsics (None: they can):
+    an image of another size than sensors.txt gives would be localized with wrong intrinsics."""
+    size = tuple(int(v) for v in feats.get("image_size", (0, 0)))
+    if size == (0, 0) or size == (camera.width, camera.height):
+        return None
+    return (f"the image is {size[0]}x{size[1]} but sensors.txt gives camera {camera.name} "
+            f"{camera.width}x{camera.height}")
+
+
 def pose_columns(p: Pose) -> dict:
     """The results table's pose columns (qw, qx, qy, qz, tx, ty, tz) of a pose."""
     return dict(zip(["qw", "qx", "qy", "qz", "tx", "ty", "tz"],
@@ -149,6 +159,10 @@ class FrameLocalizer:
             feats = self.query_features(name, Path(job.paths[cam]))
         except Exception as exc:  # one unreadable image is a recorded failure, not a stop
             return failure_row(trav, ts, cam, error=f"{name}: {exc}",
+                               runtime_s=time.perf_counter() - t0)
+        bad_size = size_mismatch(feats, self.ctx.cameras[cam])
+        if bad_size:
+            return failure_row(trav, ts, cam, error=f"{name}: {bad_size}",
                                runtime_s=time.perf_counter() - t0)
         p2, p3, _ = correspondences(feats, self.maps[cam], job.prior, self.conf)
         est = pnp.estimate_pose(p2, p3, self.ctx.cameras[cam], self.conf["pnp"])

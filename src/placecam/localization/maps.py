@@ -7,7 +7,6 @@ camera, or one joint model); ``index.h5`` of a model is its fast lookup table.
 
 from __future__ import annotations
 
-import json
 from collections import OrderedDict
 from pathlib import Path
 
@@ -111,7 +110,15 @@ def map_names(maps_dir: Path) -> tuple[str, dict[str, str]]:
     """(mode, camera -> model folder name) from ``maps_dir/stats.json`` (or the folders)."""
     stats_path = maps_dir / "stats.json"
     if stats_path.exists():
-        st = json.loads(stats_path.read_text())
+        from ..utils.fileio import read_json
+
+        st = read_json(stats_path, "maps statistics")
+        ok = (isinstance(st, dict) and st.get("mode", "per_camera") in ("per_camera", "joint")
+              and isinstance(st.get("maps", {}), dict)
+              and isinstance(st.get("cameras", []), list))
+        if not ok:
+            raise InputError("not a maps statistics file (mode, cameras, maps); build the maps "
+                             "again with `placecam map`", stats_path)
         mode = st.get("mode", "per_camera")
         if mode == "joint":
             return mode, {c: "joint" for c in st.get("cameras", [])}

@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import logging
 import os
+import signal
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -26,6 +27,7 @@ import numpy as np
 
 from ..errors import PlacecamError
 from ..utils.fileio import atomic_write
+from ..utils.parallel import die_with_parent
 from .conditions import (
     CAMERA_GAIN_SIGMA,
     CONDITIONS,
@@ -252,22 +254,11 @@ _WORKER_ERROR: BaseException | None = None
 
 def _init_worker(setup: RenderSetup) -> None:
     global _WORKER, _WORKER_ERROR
-    _die_with_parent()
+    die_with_parent(sig=signal.SIGTERM)  # renderers end on SIGTERM, as they always have
     try:
         _WORKER = FrameRenderer(setup)
     except Exception as exc:  # e.g. no EGL: raised again, with its message, by the first task
         _WORKER_ERROR = exc
-
-
-def _die_with_parent() -> None:
-    """Linux: end this worker when the process that started it dies (even by SIGKILL)."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
 
 
 def _render_in_worker(name: str, frames: list[int], root: Path) -> int:

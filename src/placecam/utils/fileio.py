@@ -16,8 +16,11 @@ from ..errors import InputError
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Call ``write(tmp_path)`` then rename onto ``path``: a killed run never leaves half a file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".placecam.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise os_error(exc, path) from exc
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -26,10 +29,18 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
         os.umask(umask)
         os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp_path, path)
+    except OSError as exc:  # disk full, read-only, a name too long: the old file is untouched
+        raise os_error(exc, path) from exc
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
     return path
+
+
+def os_error(exc: OSError, path: str | Path) -> InputError:
+    """An OS refusal (disk full, read-only file system, ...) as an error naming the file."""
+    reason = os.strerror(exc.errno).lower() if exc.errno else str(exc)
+    return InputError(reason, path)
 
 
 def write_text(path: str | Path, text: str) -> Path:

@@ -1,4 +1,9 @@
-"""Content fingerprints: of what an experiment produced, value for value.
+"""Content fingerprints: of a stage's inputs, and of what an experiment produced.
+
+``identity(path)`` is what the experiment runner keys a stage by: the bytes of every text file
+(kapture's sensors, records, trajectories, rigs) and the size and modification time of every
+other file (images, HDF5, models) under ``path``, so a changed dataset, a dataset at another
+path with the same image names, or a restored image gives another key.
 
 ``output_fingerprint(exp_dir)`` hashes every artefact whose values a change of code must not
 alter: the datasets, the features, the maps, the results tables (apart from the measured
@@ -9,12 +14,35 @@ compares it against a stored one, so a refactoring that changes a number is caug
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 import pandas as pd
 
 # Columns that hold measured wall-clock time, not results.
 TIMING_COLUMNS = ("runtime_s", "seconds", "seconds_per_frame")
+
+
+TEXT_SUFFIXES = (".txt", ".csv", ".json", ".toml")
+MAX_TEXT_BYTES = 64 << 20  # larger text files are identified by size and time like any other
+
+
+def identity(path: str | Path) -> str:
+    """Content identity of a file or folder (see the module docstring); ``absent`` if none."""
+    path = Path(path)
+    if not path.exists():
+        return "absent"
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(
+        Path(d) / f for d, _, fs in os.walk(path) for f in fs)
+    for p in files:
+        st = p.stat()
+        h.update(str(p.relative_to(path) if p != path else p.name).encode())
+        if p.suffix in TEXT_SUFFIXES and st.st_size <= MAX_TEXT_BYTES:
+            h.update(p.read_bytes())
+        else:
+            h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
 
 
 def _sha(data: bytes) -> str:

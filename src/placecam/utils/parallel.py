@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
+PR_SET_PDEATHSIG = 1  # prctl(2)
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 _BLAS_SETTERS = ("openblas_set_num_threads", "scipy_openblas_set_num_threads64_",
                  "scipy_openblas_set_num_threads", "openblas_set_num_threads64_")
@@ -81,7 +83,22 @@ def limit_blas_threads(n: int = 1) -> bool:
     return bool(libs)
 
 
-def _init(initializer, initargs):
+def die_with_parent(parent_pid: int | None = None, sig: int = signal.SIGKILL) -> None:
+    """Linux: end this process with ``sig`` when the process that started it dies, however it
+    dies (SIGKILL included); a parent already gone (``parent_pid`` no longer the parent) ends
+    it now. Elsewhere a no-op."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, int(sig))
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _init(parent_pid, initializer, initargs):
+    die_with_parent(parent_pid)
     limit_blas_threads(1)
     if initializer is not None:
         initializer(*initargs)
@@ -93,7 +110,8 @@ def process_pool(workers: int, initializer=None, initargs=(), context: str | Non
 
     ``context``: the start method (None: the platform's default, fork on Linux, where scripts
     need no ``__main__`` guard; "spawn" starts fresh interpreters, which need one). Each
-    worker sets its OpenBLAS thread count to 1 before ``initializer`` runs; the thread
+    worker ends when this process ends, however it ends (:func:`die_with_parent`), and sets
+    its OpenBLAS thread count to 1 before ``initializer`` runs; the thread
     environment variables are 1, and ``env`` is set, while the workers start.
     """
     import multiprocessing
@@ -104,7 +122,7 @@ def process_pool(workers: int, initializer=None, initargs=(), context: str | Non
         os.environ.update(extra)
         ctx = multiprocessing.get_context(context) if context else None
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
-                                   initargs=(initializer, tuple(initargs)))
+                                   initargs=(os.getpid(), initializer, tuple(initargs)))
         for _ in range(workers):  # start the workers now, while the variables are set
             pool.submit(os.getpid)
     finally:
