@@ -253,7 +253,8 @@ def _data_stage(x: _Experiment) -> None:
                      workers=conf.workers)
 
     outputs = [p / "sensors" / "records_camera.txt" for p in x.dirs.values()]
-    key = conf.data
+    # The user's kapture datasets are inputs of the later stages, keyed by their content there.
+    key = {"source": "kapture"}
     if conf.data.source == "synth":  # a new version of the world renders other images
         from .synth.writer import WORLD_VERSION
 
