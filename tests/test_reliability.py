@@ -207,3 +207,35 @@ def test_a_results_table_written_where_the_disk_refuses_is_an_error(tmp_path, mo
     with pytest.raises(InputError, match=r"t\.parquet: no space left on device$"):
         write_table(pd.DataFrame({"a": [1]}), target)
     assert not target.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB file system (tmpfs; needs root, as CI has), unmounted afterwards."""
+    import subprocess
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)],
+                       capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_real_full_disk_with_two_workers_is_an_error_not_a_crash(rig, small_disk, capsys):
+    h5 = small_disk / "q.h5"
+    for _ in range(2):  # the first run fills the disk; the second finds it full
+        with pytest.raises(SystemExit) as exc:
+            main(["features", "--traverse", str(rig["query"]), "--out", str(h5),
+                  "--workers", "2"])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith(f"error: {h5}: no space left on device"), err
+    with h5py.File(h5, "r") as f:  # readable, and what it holds is complete
+        for name, why in features.list_images(f).items():
+            if why is None:
+                assert len(features.read_features(f, name)["keypoints"]) > 0

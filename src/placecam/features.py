@@ -317,18 +317,17 @@ def extract_traverse(
         with _open_features(out_h5, conf, replace) as f:
             todo = _stale(f, jobs)
             log.info("%s: %d images, %d to extract", traverse_dir, len(jobs), len(todo))
-            bar = tqdm(total=len(todo), desc="features", unit="img", disable=not progress)
             results = (pool.map(_extract_job, todo, chunksize=8) if pool and len(todo) > 1
                        else map(_extract_job, todo))
-            for name, feats, err, source in results:
-                if err is not None:
-                    n_fail += 1
-                    log.warning("%s: %s", name, err)
-                _check_space(out_h5, feats)
-                write_features(f, name, feats, err, source)
-                f.flush()
-                bar.update(1)
-            bar.close()
+            with tqdm(total=len(todo), desc="features", unit="img", disable=not progress) as bar:
+                for name, feats, err, source in results:
+                    if err is not None:
+                        n_fail += 1
+                        log.warning("%s: %s", name, err)
+                    _check_space(out_h5, feats)
+                    write_features(f, name, feats, err, source)
+                    f.flush()
+                    bar.update(1)
     except OSError as exc:
         raise InputError(_os_reason(exc), out_h5) from exc
     finally:

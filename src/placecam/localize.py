@@ -223,10 +223,10 @@ def run(p: Plan, workers: int = 1, progress: bool = True) -> dict[int, list[dict
     if not done:
         checkpoint.start_checkpoint(ckpt, p.key)
     log.info("%s: %d frames, %d to localize", p.query.root, len(p.jobs), len(todo))
-    bar = tqdm(total=len(todo), desc="localize", unit="frame", disable=not progress)
     # The pool starts before the checkpoint is opened: no worker holds a file of the parent's.
     pool = process_pool(workers, _init_worker, (p.context, p.maps)) if (
         workers > 1 and len(todo) >= 2) else None
+    bar = tqdm(total=len(todo), desc="localize", unit="frame", disable=not progress)
     try:
         with open(ckpt, "a", encoding="utf-8") as fh:
 
@@ -245,9 +245,9 @@ def run(p: Plan, workers: int = 1, progress: bool = True) -> dict[int, list[dict
     except OSError as exc:  # disk full, read-only: what is in the checkpoint is kept
         raise os_error(exc, ckpt) from exc
     finally:
+        bar.close()  # before any error line
         if pool is not None:  # close and join; never terminate (glog stack dumps)
             pool.shutdown(wait=True, cancel_futures=True)
-    bar.close()
     return done
 
 
