@@ -221,7 +221,8 @@ def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, 
         conf = replace(conf, policies=list(policies))
     sel = load_selection(selection)
     res = read_results(results, require_errors=True, cameras=sel.cameras)
-    ev = run_evaluation(res, read_frames(frames), sel, conf, source=str(results))
+    ev = run_evaluation(res, read_frames(frames), sel, conf, source=str(results),
+                        frames_source=str(frames))
     return EvaluateResult(ev.save(out), ev)
 
 

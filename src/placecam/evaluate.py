@@ -8,6 +8,7 @@ A slice fails at a tolerance when its recall is below that tolerance's failure t
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +29,8 @@ from .selection.policies import (
 from .selection.table import Selection
 from .utils.fileio import write_table, write_text
 from .utils.validate import positive
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -126,21 +129,65 @@ def _choice_errors(ctx: QueryContext, ch: Choice) -> tuple[np.ndarray, np.ndarra
     return t, r, sec
 
 
+def check_slices_on_route(selection: Selection, logs: str = "logs.csv") -> None:
+    """Every slice of the selection lies on its route: a log (of ``logs``) that starts beyond
+    the route's end, or ends more than 1 % (at least 1 m) beyond it, measures along another
+    route; its slices would hold no frame and silently drop out of the tables."""
+    L = selection.places.route.length_m
+    tol = max(1.0, 0.01 * L)
+    sl = selection.segmentation.slices
+    bad = (sl["s_start_m"].to_numpy() >= L) | (sl["s_end_m"].to_numpy() > L + tol)
+    if bad.any():
+        r = sl.iloc[int(np.flatnonzero(bad)[0])]
+        raise InputError(
+            f"slice {int(r['slice_id'])} ({r['s_start_m']:.1f}..{r['s_end_m']:.1f} m) lies beyond "
+            f"the end of the selection's route ({L:.1f} m): the logs must measure s_start_m, "
+            "s_end_m along the training route", logs, f"log {r['log']!r}")
+
+
+def _on_route(selection: Selection, s: np.ndarray, d: np.ndarray, slice_id: np.ndarray,
+              source: str) -> np.ndarray:
+    """Which query frames are on the selection's route (near it and in a slice): an error when
+    none is, a warning with the share when only some are."""
+    max_off = selection.config.places.max_offroute_m
+    near = d <= max_off
+    on_route = (slice_id >= 0) & near
+    n = len(on_route)
+    if not near.any():
+        raise InputError(f"no query frame lies on the selection's route ({n} frames, nearest "
+                         f"{np.nanmin(d):.1f} m away; max_offroute_m = {max_off:g})", source)
+    if not on_route.any():
+        sl = selection.segmentation.slices
+        raise InputError(
+            f"no query frame lies in a slice of the selection ({int(near.sum())} of {n} frames "
+            f"near the route, at s = {np.nanmin(s[near]):.1f}..{np.nanmax(s[near]):.1f} m; the "
+            f"slices cover {sl['s_start_m'].min():.1f}..{sl['s_end_m'].max():.1f} m)", source)
+    if not on_route.all():
+        k = int(on_route.sum())
+        log.warning("%s: %d of %d query frames (%.1f %%) lie on the selection's route; the "
+                    "others are left out of the tables", source, k, n, 100.0 * k / n)
+    return on_route
+
+
 def evaluate(
     results: pd.DataFrame, frames: pd.DataFrame, selection: Selection,
-    conf: EvalConfig | None = None, source: str = "<query>",
+    conf: EvalConfig | None = None, source: str = "<query>", frames_source: str | None = None,
 ) -> Evaluation:
-    """Run every policy on the query results and tabulate recall, failures and compute."""
+    """Run every policy on the query results and tabulate recall, failures and compute.
+
+    ``source`` names the results in messages, ``frames_source`` the frames (default: source).
+    No query frame on the selection's route is an error; some off it, a warning.
+    """
     conf = conf or EvalConfig()
-    frames, gt = sorted_with_ground_truth(frames, source, "query")
+    frames, gt = sorted_with_ground_truth(frames, frames_source or source, "query")
+    check_slices_on_route(selection)
+    s, d = selection.places.route.project(gt)
+    slice_id = selection.segmentation.slice_of(s)
+    on_route = _on_route(selection, s, d, slice_id, frames_source or source)
     pconf = conf.policy_config()
     ctx = build_context(results, frames, selection, pconf, source)
     names = conf.policies or [n for n in POLICY_NAMES if n != "gpnp" or ctx.has_gpnp.any()]
     choices = run_policies(ctx, names)
-
-    s, d = selection.places.route.project(gt)
-    slice_id = selection.segmentation.slice_of(s)
-    on_route = (slice_id >= 0) & (d <= selection.config.places.max_offroute_m)
     seg = selection.segmentation.slices.set_index("slice_id")
     labels = [threshold_label(t, r) for t, r in conf.thresholds]
 

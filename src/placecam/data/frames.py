@@ -16,6 +16,7 @@ import pandas as pd
 from ..errors import InputError
 from ..utils.fileio import read_table
 from .dataset import Traverse
+from .results import integer_column, numeric_column, show
 
 FRAME_COLUMNS = ["timestamp", "x", "y", "z", "prior_x", "prior_y", "prior_z"]
 
@@ -50,7 +51,12 @@ def frames_from_traverse(traverse: Traverse, bridge_gaps: bool = True) -> pd.Dat
 
 
 def read_frames(path: str | Path) -> pd.DataFrame:
-    """Frames table from a kapture dataset folder or a table file (timestamp, x, y, z, prior_*)."""
+    """Frames table from a kapture dataset folder or a table file (timestamp, x, y, z, prior_*).
+
+    A table file is checked: at least one row, integer timestamps without duplicates, numbers
+    (NaN, or an empty cell, where a position is unknown), never an infinite value, and each of
+    the position and the prior given in full (x, y, z) or not at all.
+    """
     path = Path(path)
     if path.is_dir():
         from .kapture_io import read_traverse
@@ -59,15 +65,36 @@ def read_frames(path: str | Path) -> pd.DataFrame:
     df = read_table(path)
     if "timestamp" not in df.columns:
         raise InputError("missing column 'timestamp' (need timestamp, x, y, z[, prior_x, prior_y, prior_z])", path)
+    if len(df) == 0:
+        raise InputError("the frames table has no rows", path)
+    df = df.reset_index(drop=True)
+    for cols in (FRAME_COLUMNS[1:4], FRAME_COLUMNS[4:]):
+        absent = [c for c in cols if c not in df.columns]
+        if absent and len(absent) < 3:
+            raise InputError(f"missing column {absent[0]!r}: give {', '.join(cols)} all three or "
+                             "none", path)
     for c in FRAME_COLUMNS[1:]:
-        if c not in df.columns:
-            df[c] = np.nan
-        df[c] = pd.to_numeric(df[c], errors="coerce").astype("float64")
-    df["timestamp"] = df["timestamp"].astype("int64")
+        df[c] = numeric_column(df, c, path) if c in df.columns else np.nan
+        inf = np.isinf(df[c].to_numpy())
+        if inf.any():
+            i = int(np.flatnonzero(inf)[0])
+            raise InputError(f"{c} is {show(df[c].iloc[i])}: a position is a finite number, or NaN "
+                             "where it is unknown", path, f"row {i}")
+    for cols, what in ((FRAME_COLUMNS[1:4], "the position"), (FRAME_COLUMNS[4:], "the prior")):
+        nan = df[cols].isna().to_numpy()
+        part = nan.any(axis=1) & ~nan.all(axis=1)
+        if part.any():
+            i = int(np.flatnonzero(part)[0])
+            raise InputError(f"{what} is partly missing ({', '.join(cols)} = "
+                             f"{', '.join(repr(float(v)) for v in df[cols].iloc[i])}): give all "
+                             "three or none", path, f"row {i}")
+    df["timestamp"] = integer_column(df, "timestamp", path)
     dup = df.duplicated("timestamp")
     if dup.any():
         i = int(np.flatnonzero(dup.to_numpy())[0])
-        raise InputError(f"duplicate timestamp {df['timestamp'].iloc[i]}", path, f"row {i}")
+        ts = df["timestamp"].iloc[i]
+        first = int(np.flatnonzero((df["timestamp"] == ts).to_numpy())[0])
+        raise InputError(f"duplicate timestamp {ts} (first in row {first})", path, f"row {i}")
     return df[FRAME_COLUMNS].sort_values("timestamp").reset_index(drop=True)
 
 

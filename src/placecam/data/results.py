@@ -56,13 +56,119 @@ def failure_row(traverse: str, timestamp: int, camera: str, **stats) -> dict:
     return row
 
 
+def show(v) -> str:
+    """A value for a message, as Python writes it (a numpy scalar as its Python value)."""
+    return repr(v.item() if isinstance(v, np.generic) else v)
+
+
+def _row(mask, df: pd.DataFrame) -> tuple[int, pd.Series]:
+    i = int(np.flatnonzero(np.asarray(mask))[0])
+    return i, df.iloc[i]
+
+
+def numeric_column(df: pd.DataFrame, col: str, path, what: str = "a number") -> pd.Series:
+    """Column ``col`` as float64; a value that is neither empty nor a number is an error naming
+    the file and the row (``pd.to_numeric(errors="coerce")`` would silently make it NaN)."""
+    raw = df[col]
+    if pd.api.types.is_bool_dtype(raw):
+        raise InputError(f"column {col!r} must hold numbers, not true/false", path)
+    if pd.api.types.is_numeric_dtype(raw):
+        return raw.astype("float64")
+    num = pd.to_numeric(raw, errors="coerce")
+    blank = raw.isna() | raw.astype(str).str.strip().isin(["", "nan", "NaN"])
+    bad = num.isna() & ~blank
+    if bad.any():
+        i, _ = _row(bad, df)
+        raise InputError(f"{col} must be {what}, got {show(raw.iloc[i])}", path, f"row {i}")
+    return num.astype("float64")
+
+
+def integer_column(df: pd.DataFrame, col: str, path) -> pd.Series:
+    """Column ``col`` as int64; an empty, non-numeric or fractional value is an error naming
+    the file and the row (``astype("int64")`` would truncate 1.5 to 1 or fail on NaN)."""
+    raw = df[col]
+    if pd.api.types.is_bool_dtype(raw):
+        raise InputError(f"column {col!r} must hold integers, not true/false", path)
+    num = raw if pd.api.types.is_integer_dtype(raw) else pd.to_numeric(raw, errors="coerce")
+    if pd.api.types.is_integer_dtype(num):  # every value an integer: exact, however large
+        big = (num > np.iinfo(np.int64).max) if num.dtype.kind == "u" else np.zeros(len(num), bool)
+        if big.any():
+            i, _ = _row(big, df)
+            raise InputError(f"{col} {show(raw.iloc[i])} is beyond a 64-bit integer", path, f"row {i}")
+        return num.astype("int64")
+    num = num.astype("float64")
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(num) | (num != np.round(num)) | (num.abs() > 2**53)
+    if bad.any():
+        i, _ = _row(bad, df)
+        raise InputError(f"{col} must be an integer, got {show(raw.iloc[i])}", path, f"row {i}")
+    return num.astype("int64")
+
+
+def _success_column(df: pd.DataFrame, path) -> pd.Series:
+    succ = df["success"]
+    if succ.dtype == bool:
+        return succ
+    mapped = succ.astype(str).str.strip().str.lower().map(
+        {"true": True, "false": False, "1": True, "0": False, "1.0": True, "0.0": False}
+    )
+    bad = mapped.isna()
+    if bad.any():
+        i, _ = _row(bad, df)
+        raise InputError(f"column 'success' must be true/false, got {show(succ.iloc[i])}", path, f"row {i}")
+    return mapped.astype(bool)
+
+
+def _check_errors(df: pd.DataFrame, path, require_errors: bool) -> None:
+    """Translation and rotation errors: never negative, a rotation error at most 180 degrees,
+    and (``require_errors``) given for every successful localization."""
+    for c in ["t_err_m", "r_err_deg"]:
+        neg = df[c] < 0
+        if neg.any():
+            i, r = _row(neg, df)
+            raise InputError(f"{c} is negative ({show(r[c])}) for timestamp {r['timestamp']}, camera "
+                             f"{r['camera']}: an error is a distance or an angle", path, f"row {i}")
+        if require_errors:
+            nan = df[c].isna() & df["success"]
+            if nan.any():
+                i, r = _row(nan, df)
+                raise InputError(
+                    f"{c} is NaN for a successful localization (timestamp {r['timestamp']}, camera "
+                    f"{r['camera']}): ground truth is required here", path, f"row {i}",
+                )
+    big = np.isfinite(df["r_err_deg"]) & (df["r_err_deg"] > 180.0 + 1e-6)
+    if big.any():
+        i, r = _row(big, df)
+        raise InputError(f"r_err_deg is {show(r['r_err_deg'])} for timestamp {r['timestamp']}, camera "
+                         f"{r['camera']}: a rotation error is at most 180 degrees", path, f"row {i}")
+
+
+def _check_stats(df: pd.DataFrame, path) -> None:
+    """Counts, the inlier ratio and the runtime: never negative, never infinite; the ratio <= 1."""
+    for c in STAT_COLUMNS + ["runtime_s"]:
+        v = df[c]
+        bad = (v < 0) | np.isinf(v)
+        if bad.any():
+            i, r = _row(bad, df)
+            raise InputError(f"{c} must be a finite number >= 0, got {show(r[c])}", path, f"row {i}")
+    over = df["inlier_ratio"] > 1.0 + 1e-9
+    if over.any():
+        i, r = _row(over, df)
+        raise InputError(f"inlier_ratio must be at most 1, got {show(r['inlier_ratio'])}", path, f"row {i}")
+
+
 def validate_results(
     df: pd.DataFrame, path: str | Path = "<results>", require_errors: bool = True,
     cameras: list[str] | None = None,
 ) -> pd.DataFrame:
     """Check a results table against the schema; return it normalised (types, failure errors).
 
-    Raises :class:`InputError` naming the file and the first offending row.
+    Raises :class:`InputError` naming the file and the first offending row: a missing column,
+    a timestamp that is not an integer, an empty camera, a success that is not true/false, a
+    duplicate row, an unknown camera, a value that is not a number, a negative error or
+    statistic, a rotation error over 180 degrees, a NaN error of a success (``require_errors``).
+    A failure's errors are infinite whatever the file says; an infinite error is a failure by
+    the schema (never recalled).
     """
     missing = [c for c in ["timestamp", "camera", "success"] if c not in df.columns]
     if require_errors:
@@ -79,25 +185,16 @@ def validate_results(
         for c in ["t_err_m", "r_err_deg"]:
             if c not in df.columns:
                 df[c] = np.nan
+    empty = df["camera"].isna() | (df["camera"].astype(str).str.strip() == "")
+    if empty.any():
+        i, _ = _row(empty, df)
+        raise InputError("camera is empty", path, f"row {i}")
     df["camera"] = df["camera"].astype(str)
-    try:
-        df["timestamp"] = df["timestamp"].astype("int64")
-    except (ValueError, TypeError) as exc:
-        raise InputError(f"column 'timestamp' must be integers: {exc}", path) from exc
-    succ = df["success"]
-    if succ.dtype != bool:
-        mapped = succ.astype(str).str.strip().str.lower().map(
-            {"true": True, "false": False, "1": True, "0": False, "1.0": True, "0.0": False}
-        )
-        bad = mapped.isna()
-        if bad.any():
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise InputError(f"column 'success' must be true/false, got {succ.iloc[i]!r}", path, f"row {i}")
-        df["success"] = mapped.astype(bool)
+    df["timestamp"] = integer_column(df, "timestamp", path)
+    df["success"] = _success_column(df, path)
     dup = df.duplicated(["traverse", "timestamp", "camera"], keep="first")
     if dup.any():
-        i = int(np.flatnonzero(dup.to_numpy())[0])
-        r = df.iloc[i]
+        i, r = _row(dup, df)
         raise InputError(
             f"duplicate row for timestamp {r['timestamp']} camera {r['camera']}", path, f"row {i}"
         )
@@ -105,26 +202,21 @@ def validate_results(
         known = set(cameras) | {GPNP}
         unknown = sorted(set(df["camera"]) - known)
         if unknown:
-            i = int(np.flatnonzero(df["camera"].isin(unknown).to_numpy())[0])
+            i, _ = _row(df["camera"].isin(unknown), df)
             raise InputError(f"unknown cameras {unknown}; expected {sorted(known)}", path, f"row {i}")
+    for c in ["t_err_m", "r_err_deg", *STAT_COLUMNS, *POSE_COLUMNS, "runtime_s"]:
+        df[c] = numeric_column(df, c, path)
+    _check_errors(df, path, require_errors)
+    _check_stats(df, path)
     for c in ["t_err_m", "r_err_deg"]:
-        df[c] = pd.to_numeric(df[c], errors="coerce").astype("float64")
         # A failure's error is infinite whatever the file says.
         df.loc[~df["success"], c] = np.inf
-        if require_errors:
-            nan = df[c].isna() & df["success"]
-            if nan.any():
-                i = int(np.flatnonzero(nan.to_numpy())[0])
-                r = df.iloc[i]
-                raise InputError(
-                    f"{c} is NaN for a successful localization (timestamp {r['timestamp']}, camera "
-                    f"{r['camera']}): ground truth is required here", path, f"row {i}",
-                )
-    for c in STAT_COLUMNS:
-        df[c] = pd.to_numeric(df[c], errors="coerce").astype("float64")
     return df.reset_index(drop=True)
 
 
 def read_results(path: str | Path, require_errors: bool = True, cameras: list[str] | None = None) -> pd.DataFrame:
-    """Read and validate a results table (parquet or CSV)."""
-    return validate_results(read_table(path), path, require_errors=require_errors, cameras=cameras)
+    """Read and validate a results table (parquet or CSV); a table without rows is an error."""
+    df = read_table(path)
+    if len(df) == 0:
+        raise InputError("the results table has no rows", path)
+    return validate_results(df, path, require_errors=require_errors, cameras=cameras)

@@ -226,7 +226,14 @@ def make_segmentation(
 
 
 def read_logs(path) -> pd.DataFrame:
-    """Read a logs.csv (log, env, s_start_m, s_end_m) with validation."""
+    """Read a logs.csv (log, env, s_start_m, s_end_m) with validation.
+
+    Each row is one log (or one slice of a log) along the training route: a name, finite
+    bounds with 0 <= s_start_m < s_end_m, and rows in route order that do not overlap (a row
+    may start where the previous ends). Whether the logs fit within the route is checked where
+    the route is known (evaluation).
+    """
+    from ..data.results import numeric_column, show
     from ..utils.fileio import read_table
 
     df = read_table(path)
@@ -234,12 +241,37 @@ def read_logs(path) -> pd.DataFrame:
     missing = [c for c in need if c not in df.columns]
     if missing:
         raise InputError(f"missing columns {missing} (need log, env, s_start_m, s_end_m)", path)
+    if len(df) == 0:
+        raise InputError("the logs table has no rows", path)
+    df = df.reset_index(drop=True)
     if "env" not in df.columns:
         df["env"] = ""
-    bad = ~(df["s_end_m"] > df["s_start_m"])
+    empty = df["log"].isna() | (df["log"].astype(str).str.strip() == "")
+    if empty.any():
+        raise InputError("the log name is empty", path, f"row {int(np.flatnonzero(empty)[0])}")
+    for c in ("s_start_m", "s_end_m"):
+        df[c] = numeric_column(df, c, path)
+        bad = ~np.isfinite(df[c].to_numpy())
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{c} must be a finite number, got {show(df[c].iloc[i])}", path, f"row {i}")
+    st, en = df["s_start_m"].to_numpy(), df["s_end_m"].to_numpy()
+    neg = st < 0
+    if neg.any():
+        i = int(np.flatnonzero(neg)[0])
+        raise InputError(f"s_start_m is negative ({show(st[i])}): distances along the route start "
+                         "at 0", path, f"row {i}")
+    bad = ~(en > st)
     if bad.any():
-        i = int(np.flatnonzero(bad.to_numpy())[0])
+        i = int(np.flatnonzero(bad)[0])
         raise InputError("s_end_m must be greater than s_start_m", path, f"row {i}")
+    for i in range(1, len(df)):
+        if st[i] < st[i - 1]:
+            raise InputError(f"rows are not in route order: s_start_m {show(st[i])} is before row "
+                             f"{i - 1}'s ({show(st[i - 1])})", path, f"row {i}")
+        if st[i] < en[i - 1] - 1e-6:
+            raise InputError(f"overlaps row {i - 1}: s_start_m {show(st[i])} is before its s_end_m "
+                             f"({show(en[i - 1])})", path, f"row {i}")
     df["log"] = df["log"].astype(str)
     df["env"] = df["env"].fillna("").astype(str)
     return df

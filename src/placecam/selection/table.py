@@ -9,6 +9,7 @@ the table records it. The selection (parquet + JSON) is all a vehicle needs at q
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -117,37 +118,213 @@ def load_selection(path: str | Path) -> Selection:
     A full placecam selection restores its route, places, slices and static cameras. A minimal
     one from elsewhere (``places`` with ``place_id``, ``centre_xyz`` and ``chosen_camera``) gets
     the route through its place centres, one slice, and no static camera unless it names a
-    ``global_static_camera``.
+    ``global_static_camera``. Every value is checked: a malformed one is an error naming the
+    file and the entry (``places[i]``, ``slices[i]``, a key).
     """
     path = Path(path)
     if path.is_dir():
         path = path / "selection.json"
-    d = read_json(path, "selection file")
-    if not isinstance(d, dict) or not d.get("places"):
+    try:
+        d = read_json(path, "selection file")
+    except UnicodeDecodeError as exc:  # read_json names a JSON error, not a binary file
+        raise InputError(f"not valid JSON: {exc}", path) from exc
+    if not isinstance(d, dict):
+        raise InputError(f"a selection is a JSON object, got {_json_kind(d)}", path)
+    if not d.get("places"):
         raise InputError("the selection has no places", path)
+    if not isinstance(d["places"], list):
+        raise InputError(f"'places' must be a list, got {_json_kind(d['places'])}", path)
+    full = "route_xyz" in d
+    if full:
+        for key in ("cameras", "route_s", "slices", "global_static_camera"):
+            if key not in d:
+                raise InputError(f"missing key {key!r}: not a placecam selection", path)
+    cams = _selection_cameras(d, path, required=full)
+    ids: dict[int, int] = {}
     for i, p in enumerate(d["places"]):
-        for k in ("place_id", "centre_xyz", "chosen_camera"):
-            if k not in p:
-                raise InputError(f"place without {k!r}", path, f"places[{i}]")
-    if "route_xyz" in d:
+        _check_place(p, f"places[{i}]", cams, full, path)
+        if p["place_id"] in ids:
+            raise InputError(f"duplicate place_id {p['place_id']} (also places[{ids[p['place_id']]}])",
+                             path, f"places[{i}]")
+        ids[p["place_id"]] = i
+    static = d.get("global_static_camera")
+    known = cams if cams is not None else sorted({p["chosen_camera"] for p in d["places"]})
+    if static is not None and static not in known:
+        raise InputError(f"global_static_camera {static!r} is not one of the selection's cameras "
+                         f"({_names(known)})", path)
+    if full:
         return _full_selection(d, path)
     return _minimal_selection(d, path)
 
 
-def _full_selection(d: dict, path: Path) -> Selection:
-    for key in ("cameras", "route_s", "slices", "global_static_camera"):
-        if key not in d:
-            raise InputError(f"missing key {key!r}: not a placecam selection", path)
+def _json_kind(v) -> str:
+    """The JSON type of a parsed value and the value (shortened), for a message."""
+    if v is None:
+        return "null"
+    for t, name in ((bool, "true/false"), (str, "a string"), (dict, "an object"),
+                    (list, "a list"), ((int, float), "a number")):
+        if isinstance(v, t):
+            text = repr(v)
+            return f"{name} {text if len(text) <= 60 else text[:57] + '...'}"
+    return type(v).__name__
+
+
+def _names(cams) -> str:
+    return ", ".join(cams) if cams else "none given"
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _finite(v) -> bool:
+    try:
+        return _is_number(v) and math.isfinite(v)
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _selection_cameras(d: dict, path: Path, required: bool) -> list[str] | None:
+    """The selection's ``cameras``: a non-empty list of distinct names (None where a minimal
+    selection leaves it out)."""
+    cams = d.get("cameras")
+    if cams is None and not required:
+        return None
+    if not isinstance(cams, list) or not cams or not all(isinstance(c, str) and c for c in cams):
+        raise InputError(f"'cameras' must be a non-empty list of camera names, got "
+                         f"{_json_kind(cams)}", path)
+    if len(set(cams)) != len(cams):
+        raise InputError(f"'cameras' names a camera twice: {cams}", path)
+    return list(cams)
+
+
+def _check_place(p, rec: str, cams: list[str] | None, full: bool, path: Path) -> None:
+    """One entry of ``places``: its keys and the types of their values; in a full selection
+    also its extent, slice, fallback flag and a cost and a sample count per camera."""
+    if not isinstance(p, dict):
+        raise InputError(f"a place is an object, got {_json_kind(p)}", path, rec)
+    keys = ["place_id", "centre_xyz", "chosen_camera"]
+    if full:
+        keys += ["s_start_m", "s_end_m", "slice_id", "cost", "n_samples", "fallback"]
+    for k in keys:
+        if k not in p:
+            raise InputError(f"place without {k!r}", path, rec)
+    if not _is_int(p["place_id"]):
+        raise InputError(f"place_id must be an integer, got {_json_kind(p['place_id'])}", path, rec)
+    c = p["centre_xyz"]
+    if not (isinstance(c, list) and len(c) == 3 and all(_finite(v) for v in c)):
+        raise InputError(f"centre_xyz must be a list of 3 finite numbers, got {_json_kind(c)}",
+                         path, rec)
+    ch = p["chosen_camera"]
+    if not isinstance(ch, str) or not ch or (cams is not None and ch not in cams):
+        raise InputError(f"chosen_camera {ch!r} is not one of the selection's cameras "
+                         f"({_names(cams)})", path, rec)
+    if not full:
+        return
+    a, b = p["s_start_m"], p["s_end_m"]
+    if not (_finite(a) and _finite(b) and a <= b):
+        raise InputError(f"s_start_m, s_end_m must be finite numbers with s_start_m <= s_end_m, "
+                         f"got {a!r}, {b!r}", path, rec)
+    if not _is_int(p["slice_id"]):
+        raise InputError(f"slice_id must be an integer, got {_json_kind(p['slice_id'])}", path, rec)
+    if not isinstance(p["fallback"], bool):
+        raise InputError(f"fallback must be true/false, got {_json_kind(p['fallback'])}", path, rec)
+    for k, ok, want in (("cost", lambda v: v is None or _is_number(v), "a number or null"),
+                        ("n_samples", lambda v: _is_int(v) and v >= 0, "an integer >= 0")):
+        m = p[k]
+        if not isinstance(m, dict):
+            raise InputError(f"{k} must be an object with one value per camera, got "
+                             f"{_json_kind(m)}", path, rec)
+        if sorted(m) != sorted(cams):
+            raise InputError(f"{k} names cameras {sorted(m)}, the selection's cameras are "
+                             f"{sorted(cams)}", path, rec)
+        bad = [c for c in cams if not ok(m[c])]
+        if bad:
+            raise InputError(f"{k} of camera {bad[0]!r} must be {want}, got "
+                             f"{_json_kind(m[bad[0]])}", path, rec)
+
+
+def _route(d: dict, path: Path) -> Route:
+    """The route of a full selection: route_xyz [M x 3] and route_s [M], finite, s rising."""
+    xyz, s = d["route_xyz"], d["route_s"]
+    if not isinstance(xyz, list) or not xyz:
+        raise InputError(f"route_xyz must be a non-empty list of [x, y, z], got {_json_kind(xyz)}",
+                         path)
+    for i, v in enumerate(xyz):
+        if not (isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)):
+            raise InputError(f"must be [x, y, z] (3 finite numbers), got {_json_kind(v)}", path,
+                             f"route_xyz[{i}]")
+    if not (isinstance(s, list) and len(s) == len(xyz) and all(_finite(x) for x in s)):
+        raise InputError(f"route_s must be a list of {len(xyz)} finite numbers (one per route_xyz "
+                         f"point), got {_json_kind(s)}", path)
+    rs = np.array(s, dtype=np.float64)
+    if (np.diff(rs) < 0).any():
+        i = int(np.flatnonzero(np.diff(rs) < 0)[0]) + 1
+        raise InputError(f"route_s must not decrease: {s[i]!r} after {s[i - 1]!r}", path,
+                         f"route_s[{i}]")
+    return Route(np.array(xyz, dtype=np.float64), rs)
+
+
+def _slices(d: dict, cams: list[str], path: Path) -> tuple[pd.DataFrame, dict[int, str]]:
+    """The slices of a full selection and the static camera of each."""
+    sl = d["slices"]
+    if not isinstance(sl, list) or not sl:
+        raise InputError(f"'slices' must be a non-empty list, got {_json_kind(sl)}", path)
+    for i, r in enumerate(sl):
+        rec = f"slices[{i}]"
+        if not isinstance(r, dict):
+            raise InputError(f"a slice is an object, got {_json_kind(r)}", path, rec)
+        for k in ("slice_id", "log", "s_start_m", "s_end_m", "static_camera"):
+            if k not in r:
+                raise InputError(f"slice without {k!r}", path, rec)
+        if not _is_int(r["slice_id"]) or r["slice_id"] != i:
+            raise InputError(f"slice_id must be {i} (slices in order), got "
+                             f"{_json_kind(r['slice_id'])}", path, rec)
+        if not (_finite(r["s_start_m"]) and _finite(r["s_end_m"])
+                and r["s_start_m"] < r["s_end_m"]):
+            raise InputError(f"s_start_m, s_end_m must be finite numbers with s_start_m < "
+                             f"s_end_m, got {r['s_start_m']!r}, {r['s_end_m']!r}", path, rec)
+        if r["static_camera"] not in cams:
+            raise InputError(f"static_camera {r['static_camera']!r} is not one of the "
+                             f"selection's cameras ({_names(cams)})", path, rec)
+    slices = pd.DataFrame(sl)
+    if "env" not in slices.columns:
+        slices["env"] = ""
+    slices["log"] = slices["log"].astype(str)
+    slices["env"] = slices["env"].fillna("").astype(str)
+    static = {int(r["slice_id"]): r["static_camera"] for r in sl}
+    return slices.drop(columns=["static_camera"]), static
+
+
+def _selection_config(d: dict, path: Path) -> SelectionConfig:
     cfg = d.get("config", {})
-    conf = SelectionConfig(
-        places=PlaceConfig(**cfg.get("places", {})),
-        cost=CostConfig(**cfg.get("cost", {})),
-        min_samples=cfg.get("min_samples", 5),
-    )
-    route = Route(np.array(d["route_xyz"]), np.array(d["route_s"]))
+    if not isinstance(cfg, dict) or not all(isinstance(cfg.get(k, {}), dict)
+                                            for k in ("places", "cost")):
+        raise InputError("'config' must be an object with objects 'places' and 'cost'", path)
+    try:
+        return SelectionConfig(
+            places=PlaceConfig(**cfg.get("places", {})),
+            cost=CostConfig(**cfg.get("cost", {})),
+            min_samples=cfg.get("min_samples", 5),
+        )
+    except (TypeError, InputError) as exc:
+        raise InputError(f"invalid config: {exc}", path, "config") from exc
+
+
+def _full_selection(d: dict, path: Path) -> Selection:
+    conf = _selection_config(d, path)
+    route = _route(d, path)
     cams = list(d["cameras"])
+    slices, static = _slices(d, cams, path)
     rows = []
-    for p in d["places"]:
+    for i, p in enumerate(d["places"]):
+        if p["slice_id"] not in static:
+            raise InputError(f"slice_id {p['slice_id']} is not a slice of the selection (0.."
+                             f"{len(static) - 1})", path, f"places[{i}]")
         row = {"place_id": p["place_id"], "s_start_m": p["s_start_m"], "s_end_m": p["s_end_m"],
                "centre_x": p["centre_xyz"][0], "centre_y": p["centre_xyz"][1],
                "centre_z": p["centre_xyz"][2], "slice_id": p["slice_id"]}
@@ -161,10 +338,8 @@ def _full_selection(d: dict, path: Path) -> Selection:
         rows.append(row)
     table = pd.DataFrame(rows)
     places = Places(route, table["s_start_m"].to_numpy(float), table["s_end_m"].to_numpy(float))
-    slices = pd.DataFrame(d["slices"])
-    seg = Segmentation(slices.drop(columns=["static_camera"]))
-    static = {int(r["slice_id"]): r["static_camera"] for r in d["slices"]}
-    return Selection(cams, table, places, seg, static, d["global_static_camera"], conf)
+    return Selection(cams, table, places, Segmentation(slices), static, d["global_static_camera"],
+                     conf)
 
 
 def _minimal_selection(d: dict, path: Path) -> Selection:
@@ -173,7 +348,10 @@ def _minimal_selection(d: dict, path: Path) -> Selection:
     route = Route(centres)
     chosen = [str(p["chosen_camera"]) for p in pl]
     cams = list(d.get("cameras") or sorted(set(chosen)))
-    conf = SelectionConfig(places=PlaceConfig(max_offroute_m=float(d.get("max_offroute_m", 30.0))))
+    off = d.get("max_offroute_m", 30.0)
+    if not (_finite(off) and off > 0):
+        raise InputError(f"max_offroute_m must be a finite number > 0, got {_json_kind(off)}", path)
+    conf = SelectionConfig(places=PlaceConfig(max_offroute_m=float(off)))
     table = pd.DataFrame({"place_id": [int(p["place_id"]) for p in pl],
                           "s_start_m": route.s, "s_end_m": route.s,
                           "centre_x": centres[:, 0], "centre_y": centres[:, 1],

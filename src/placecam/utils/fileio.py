@@ -71,8 +71,8 @@ def read_json(path: str | Path, what: str = "file"):
     if not path.exists():
         raise InputError(f"{what} not found", path)
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"not valid JSON: {exc}", path) from exc
 
 
