@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -106,3 +107,24 @@ def test_report_and_ablation_on_the_example_tables(tmp_path):
         assert (tmp_path / "eval" / png).stat().st_size > 5000
     assert html.count("data:image/png;base64") == 4
     assert pd.read_csv(tmp_path / "eval" / "failures.csv").shape[0] == 30
+
+
+def test_the_report_opens_with_what_the_run_found_and_contrasts_the_two_cameras(tmp_path):
+    from placecam.report.figures import contrasting_frames
+
+    sel = select(results=DATA / "training_results.csv", frames=DATA / "training_frames.csv",
+                 out=tmp_path, logs=DATA / "logs.csv",
+                 conf=SelectionConfig(places=PlaceConfig(slice_m=300))).selection
+    ev = evaluate(results=DATA / "query_results.csv", frames=DATA / "query_frames.csv",
+                  selection=tmp_path / "selection.json", out=tmp_path / "eval").evaluation
+    c = contrasting_frames(ev, 3)
+    # Figure 6: frames of distinct places, static failing first, then (one) the reverse
+    assert list(c["case"]) == ["static fails", "static fails", "dynamic fails"]
+    assert c["place_id"].is_unique
+    wins = c[c["case"] == "static fails"]
+    assert (~np.isfinite(wins["t_err_m_static"]) | (wins["t_err_m_static"] > 0.25)).all()
+    assert (wins["t_err_m"] <= 0.25).all()
+    html = build_report(tmp_path, {"query": ev}, sel, title="example").read_text()
+    first = html.split("What this run found.</b>")[1].split("</p>")[0]
+    assert "in 2 slices, the static camera fails 0 / 0 / 0 slices at 0.25 / 0.5 / 5 m" in first
+    assert "each localizing 1.0 camera per frame" in first

@@ -61,38 +61,41 @@ def per_place_recall(ev: Evaluation, policy: str, level: int = 0) -> pd.Series:
     return pf.groupby("place_id")[f"recalled_{level}"].mean() * 100.0
 
 
-def pick_slice(ev: Evaluation) -> int:
-    """The slice where dynamic gains most over static at the tightest tolerance."""
-    sl = ev.slices.pivot(index="slice_id", columns="policy", values="recall_0")
-    if "dynamic" in sl and "static" in sl:
-        return int((sl["dynamic"] - sl["static"]).idxmax())
-    return int(sl.index[0])
-
-
-def plot_place_choices(ev: Evaluation, sel: Selection, slice_id: int, path: Path) -> Path:
-    """For one slice: chosen camera per place, and recall per place dynamic vs static (Fig. 5)."""
-    t = sel.table[sel.table["slice_id"] == slice_id]
+def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
+    """Figure 5 over the whole route, in metres: the camera chosen per place (the static
+    camera of each slice drawn behind it), and the query recall per place of the static and
+    the dynamic camera at the tightest tolerance; slice boundaries as vertical lines."""
+    t = sel.table
     cams = sel.cameras
-    static = sel.static_by_slice[slice_id]
-    fig, axes = plt.subplots(3, 1, figsize=(max(6.0, 0.18 * len(t) + 2), 6.0), sharex=True)
+    s = sel.places.centre_s
+    width = max(float(np.median(np.diff(s))) if len(s) > 1 else 10.0, 1e-3)
+    fig, axes = plt.subplots(2, 1, figsize=(10.0, 5.5), sharex=True,
+                             gridspec_kw={"height_ratios": [1, 1.6]})
     ci = pd.Index(cams).get_indexer(t["chosen_camera"])
-    axes[0].scatter(t["place_id"], ci, marker="s", color="#1f3b8f", label="dynamic (chosen)")
-    axes[0].axhline(cams.index(static), color=FAIL_COLOUR, lw=1.5, label=f"static ({static})")
+    static = pd.Index(cams).get_indexer([sel.static_by_slice.get(int(k), sel.global_static)
+                                         for k in t["slice_id"]])
+    axes[0].step(s, static, where="mid", color=FAIL_COLOUR, lw=1.2, label="static (per slice)")
+    axes[0].scatter(s, ci, marker="s", s=9, color="#1f3b8f", label="dynamic (chosen)", zorder=3)
     fb = t["fallback"].to_numpy(bool)
     if fb.any():
-        axes[0].scatter(t["place_id"][fb], ci[fb], marker="x", color="k", label="fell back")
+        axes[0].scatter(s[fb], ci[fb], marker="x", color="k", s=14, label="fell back", zorder=4)
     axes[0].set_yticks(range(len(cams)))
     axes[0].set_yticklabels(cams)
     axes[0].set_ylim(-0.5, len(cams) - 0.5)
     axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    axes[0].set_title(f"Slice {slice_id}: camera per place and query recall at "
-                      f"{threshold_label(*ev.conf.thresholds[0])}")
-    for ax, pol in zip(axes[1:], ["dynamic", "static"]):
-        rec = per_place_recall(ev, pol).reindex(t["place_id"])
-        ax.bar(t["place_id"], rec.to_numpy(), color=OK_COLOUR if pol == "dynamic" else "#999999")
-        ax.set_ylim(0, 100)
-        ax.set_ylabel(f"{pol}\nrecall %")
-    axes[-1].set_xlabel("place")
+    tol = threshold_label(*ev.conf.thresholds[0])
+    axes[0].set_title(f"Camera per place, and query recall per place at {tol}")
+    for pol, colour, lw in (("static", "#aaaaaa", 3.0), ("dynamic", OK_COLOUR, 1.3)):
+        rec = per_place_recall(ev, pol).reindex(t["place_id"]).to_numpy()
+        axes[1].step(s, rec, where="mid", color=colour, lw=lw, label=POLICY_NAMES[pol])
+    axes[1].set_ylim(-2, 102)
+    axes[1].set_ylabel("recall per place (%)")
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    for ax in axes:
+        for edge in sel.segmentation.slices["s_start_m"].to_numpy()[1:]:
+            ax.axvline(edge, color="#cccccc", lw=0.8, zorder=0)
+    axes[-1].set_xlabel("position along the route (m)")
+    axes[-1].set_xlim(float(s.min()) - width, float(s.max()) + width)
     return _save(fig, path)
 
 
@@ -124,7 +127,11 @@ def plot_route_map(ev: Evaluation, sel: Selection, path: Path, policy: str = "dy
     for r in sel.segmentation.slices.itertuples():
         p = route.point_at(np.array([r.s_start_m]))[0]
         ax.annotate(f"{r.log}/{r.slice_id}", p[:2], fontsize=7, color="#444444")
-    ax.set_aspect("equal", adjustable="datalim")
+    xy = route.xyz[:, :2]
+    pad = 0.05 * max(float(np.ptp(xy[:, 0])), float(np.ptp(xy[:, 1])), 1.0)
+    ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
+    ax.set_ylim(xy[:, 1].min() - pad, xy[:, 1].max() + pad)
+    ax.set_aspect("equal", adjustable="box")  # one metre is as long in x as in y
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(fontsize=8, markerscale=3, loc="best")
@@ -132,33 +139,51 @@ def plot_route_map(ev: Evaluation, sel: Selection, path: Path, policy: str = "dy
     return _save(fig, path)
 
 
-def plot_image_pairs(ev: Evaluation, sel: Selection, query, path: Path, n: int = 3) -> Path | None:
-    """Query images where the dynamic camera differs from the static one (Fig. 6)."""
-    from PIL import Image
-
+def contrasting_frames(ev: Evaluation, n: int = 3) -> pd.DataFrame:
+    """Frames of distinct places where the static and the dynamic camera differ most: first
+    those where static fails and dynamic succeeds at the tightest tolerance (largest gap in
+    translation error first), then the reverse, if any (at most one in three). Columns:
+    timestamp, place_id, s_m, camera, t_err_m, camera_static, t_err_m_static, case."""
     pf = ev.per_frame
     dyn = pf[pf["policy"] == "dynamic"].set_index("timestamp")
     sta = pf[pf["policy"] == "static"].set_index("timestamp")
-    both = dyn.merge(sta[["camera", "recalled_0", "t_err_m"]], left_index=True, right_index=True,
-                     how="left", suffixes=("", "_static"))
-    diff = both[(both["camera"] != both["camera_static"]) & (both["camera"] != "") & (both["place_id"] >= 0)]
-    if diff.empty:
+    both = dyn.join(sta[["camera", "recalled_0", "t_err_m"]], rsuffix="_static", how="inner")
+    both = both[(both["place_id"] >= 0) & (both["camera"] != both["camera_static"])]
+    cap = 1e3  # a failure counts as a 1 km error when ranking
+    gap = (np.minimum(both["t_err_m_static"], cap) - np.minimum(both["t_err_m"], cap)).abs()
+    both = both.assign(gap=gap.to_numpy())
+    wins = both[both["recalled_0"] & ~both["recalled_0_static"]].assign(case="static fails")
+    losses = both[~both["recalled_0"] & both["recalled_0_static"]].assign(case="dynamic fails")
+    n_loss = min(len(losses["place_id"].unique()), max(1, n // 3)) if len(losses) else 0
+    out = []
+    for part, k in ((wins, n - n_loss), (losses, n_loss)):
+        best = part.sort_values("gap", ascending=False).drop_duplicates("place_id").head(k)
+        out.append(best)
+    cols = ["place_id", "s_m", "camera", "t_err_m", "camera_static", "t_err_m_static", "case"]
+    return pd.concat(out).reset_index()[["timestamp", *cols]]
+
+
+def _error_text(t: float) -> str:
+    return "failed" if not np.isfinite(t) else f"{t:.2f} m"
+
+
+def plot_image_pairs(ev: Evaluation, sel: Selection, query, path: Path, n: int = 3) -> Path | None:
+    """Figure 6: the query images of :func:`contrasting_frames`, static camera left, dynamic
+    right, each titled with its translation error."""
+    from PIL import Image
+
+    picks = contrasting_frames(ev, n)
+    if picks.empty:
         return None
-    places = diff["place_id"].drop_duplicates().to_numpy()
-    picks = places[np.linspace(0, len(places) - 1, min(n, len(places))).round().astype(int)]
     frames = query.frame_by_timestamp()
     fig, axes = plt.subplots(len(picks), 2, figsize=(8.0, 3.0 * len(picks)), squeeze=False)
-    centre = sel.places.centre_s
-    for row, pid in zip(axes, picks):
-        d = diff[diff["place_id"] == pid]
-        ts = int(d.index[np.argmin(np.abs(d["s_m"].to_numpy() - centre[pid]))])
-        r = d.loc[ts]
-        for ax, cam, terr, label in ((row[0], r["camera_static"], r["t_err_m_static"], "static"),
-                                     (row[1], r["camera"], r["t_err_m"], "dynamic")):
-            fr = frames.get(ts)
+    for row, r in zip(axes, picks.itertuples(index=False)):
+        fr = frames.get(int(r.timestamp))
+        for ax, cam, terr, label in ((row[0], r.camera_static, r.t_err_m_static, "static"),
+                                     (row[1], r.camera, r.t_err_m, "dynamic")):
             if fr is not None and cam in fr.images and query.image_path(fr, cam).exists():
                 ax.imshow(np.asarray(Image.open(query.image_path(fr, cam))))
-            err = "failed" if not np.isfinite(terr) else f"{terr:.2f} m"
-            ax.set_title(f"place {pid}, {label}: {cam} ({err})", fontsize=9)
+            ax.set_title(f"{r.case}: place at {r.s_m:.0f} m, {label} {cam} "
+                         f"({_error_text(terr)})", fontsize=8.5)
             ax.axis("off")
     return _save(fig, path)

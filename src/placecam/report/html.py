@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..evaluate import Evaluation
+from ..evaluate import Evaluation, threshold_label
 from ..selection.policies import POLICY_NAMES
 from ..selection.table import Selection
 from ..utils.fileio import write_text
@@ -108,6 +108,43 @@ def _kpis(ev: Evaluation) -> str:
     return "".join(out)
 
 
+def _findings(ev: Evaluation) -> str:
+    """The first paragraph: what the run found, in numbers (failed slices of the static and
+    the dynamic camera, cameras localized per frame, and the multi-camera alternatives)."""
+    f = ev.failures.set_index(["policy", "tolerance_m"])
+    comp = ev.compute.set_index("policy")
+    tols = [t for t, _ in ev.conf.thresholds]
+    lab = [c for c in ev.summary.columns if c[0] == "All"]
+
+    def failed(pol: str) -> str:
+        return " / ".join(f"{int(f.loc[(pol, t), 'failed_slices'])}" for t in tols)
+
+    def recall(pol: str) -> str:
+        return f"{ev.summary.loc[pol, lab[0]]:.1f} %" if lab else "-"
+
+    def per_frame(pol: str) -> str:
+        return f"{comp.loc[pol, 'cameras_per_frame']:.1f}"
+
+    pols = set(ev.failures["policy"])
+    if not {"static", "dynamic"} <= pols:
+        return ""
+    total = int(f.loc[("static", tols[0]), "total_slices"])
+    km = float((ev.slices[ev.slices["policy"] == "static"]["length_km"]).sum())
+    tol_text = " / ".join(f"{t:g}" for t in tols)
+    s = (f"<p><b>What this run found.</b> Over {km:.1f} km of the query traverse in {total} "
+         f"slices, the static camera fails {failed('static')} slices at {tol_text} m and the "
+         f"per-place (dynamic) camera {failed('dynamic')}, each localizing "
+         f"{per_frame('dynamic')} camera per frame; recall at "
+         f"{threshold_label(*ev.conf.thresholds[0])}: static {recall('static')}, dynamic "
+         f"{recall('dynamic')}.")
+    for pol, what in (("inliers", "Query-time selection by inlier count"),
+                      ("gpnp", "Multi-camera GPnP")):
+        if pol in pols:
+            s += (f" {what} fails {failed(pol)} with {recall(pol)}, localizing "
+                  f"{per_frame(pol)} cameras per frame.")
+    return s + "</p>"
+
+
 def _place_phrase(selection: Selection) -> str:
     """How long a place is, as configured (e.g. ``40 m place``)."""
     pc = selection.config.places
@@ -185,14 +222,15 @@ def _figures_section(ev: Evaluation, selection: Selection, fig_dir: Path, query=
         if pol in set(ev.slices["policy"]):
             p = figures.plot_slice_recall(ev, pol, fig_dir / f"slices_{pol}.png")
             parts.append(_img(p, f"slices {pol}"))
-    sid = figures.pick_slice(ev)
-    parts.append(f"<h2>Camera per place in slice {sid} (Figure 5)</h2>")
-    parts.append(_img(figures.plot_place_choices(ev, selection, sid, fig_dir / "place_choices.png"),
+    parts.append("<h2>Camera per place along the route (Figure 5)</h2>")
+    parts.append(_img(figures.plot_place_choices(ev, selection, fig_dir / "place_choices.png"),
                       "place choices"))
     if query is not None:
-        parts.append("<h2>Where the dynamic camera differs from the static one (Figure 6)</h2>")
+        parts.append("<h2>Where the static and the dynamic camera differ most (Figure 6)</h2>")
         p = figures.plot_image_pairs(ev, selection, query, fig_dir / "image_pairs.png")
-        parts.append(_img(p, "image pairs"))
+        parts.append(_img(p, "image pairs") if p is not None else
+                     '<p class="note">No frame where one of the two cameras succeeds at the '
+                     "tightest tolerance and the other fails.</p>")
     parts.append("<h2>Route map</h2>")
     parts.append(_img(figures.plot_route_map(ev, selection, fig_dir / "route_map.png"), "route map"))
     return parts
@@ -250,7 +288,8 @@ def build_report(
     query_datasets = query_datasets or {}
     main_name = "query" if "query" in evaluations else next(iter(evaluations))
     ev = evaluations[main_name]
-    parts = [*_intro(title, selection), _kpis(ev), *_table1_section(ev, main_name), *_failures_section(ev),
+    parts = [*_intro(title, selection), _findings(ev), _kpis(ev), *_table1_section(ev, main_name),
+             *_failures_section(ev),
              *_table2_sections(evaluations, main_name),
              *_figures_section(ev, selection, exp / "eval", query_datasets.get(main_name))]
     if ablation is not None and len(ablation):
