@@ -97,3 +97,54 @@ def test_fast_paths_equal_the_truncated_moment_formula(p):
     mu = np.linspace(0.0, 3.5, 3501)
     np.testing.assert_allclose(_per_sample_cost_exact(mu, 0.1, p, 2.0),
                                _per_sample_cost_exact_full(mu, 0.1, p, 2.0), rtol=1e-12, atol=1e-14)
+
+
+def _weighted_kde_cost(mu, w, h, p, x_max):
+    """E[c(X)] of the weighted KDE by numerical integration on a fine grid (failures: x_max^p)."""
+    from scipy.integrate import quad
+    from scipy.stats import norm
+
+    mu, w = np.asarray(mu, float), np.asarray(w, float) / np.sum(w)
+    fin = np.isfinite(mu)
+    dens = lambda x: np.sum(w[fin] * norm.pdf(x, mu[fin], h))  # noqa: E731
+    cost = lambda x: min(abs(x), x_max) ** p * dens(x)  # noqa: E731
+    lo, hi = min(mu[fin].min() - 10 * h, -x_max), max(mu[fin].max() + 10 * h, x_max)
+    inner = quad(cost, lo, hi, points=[-x_max, 0.0, x_max], limit=400)[0]
+    tails = x_max ** p * np.sum(w[fin] * (norm.cdf(lo, mu[fin], h) + norm.sf(hi, mu[fin], h)))
+    return inner + tails + x_max ** p * np.sum(w[~fin])
+
+
+@pytest.mark.parametrize("p,x_max,h", [(2, 2.0, 0.1), (1, 2.0, 0.3), (1.5, 1.0, 0.2)])
+def test_the_weighted_kde_cost_equals_numerical_integration(p, x_max, h):
+    mu = np.array([0.05, 0.3, 1.9, np.inf, 0.02, np.nan])  # a failure and a NaN pad
+    w = np.array([1.0, 0.5, 2.0, 0.25, 4.0, 7.0])  # the pad's weight is ignored
+    want = _weighted_kde_cost(mu[:5], w[:5], h, p, x_max)
+    exact = expected_cost_exact(mu[None], h, p, x_max, weights=w[None])[0]
+    assert exact == pytest.approx(want, rel=1e-6)
+    mc, se = expected_cost_mc(mu[None], h, p, x_max, n=200_000, rng=np.random.default_rng(1),
+                              weights=w[None])
+    assert abs(mc[0] - want) < 4 * se[0]
+
+
+def test_equal_weights_are_the_paper_s_unweighted_kde():
+    rng = np.random.default_rng(3)
+    s = np.abs(rng.normal(0.3, 0.5, (6, 4, 12)))
+    s[0, 0, 5:] = np.nan
+    s[1, 2, 3] = np.inf
+    ones = np.where(np.isnan(s), np.nan, 1.0)
+    np.testing.assert_allclose(expected_cost_exact(s, weights=ones), expected_cost_exact(s),
+                               rtol=1e-12)
+    mean_w, se = expected_cost_mc(s, n=20_000, weights=3.0 * np.nan_to_num(ones))
+    mean, _ = expected_cost_mc(s, n=20_000)
+    assert (np.abs(mean_w - mean) < 5 * se + 1e-9).all()
+
+
+def test_weights_shift_the_cost_toward_the_heavier_samples():
+    s = np.array([[0.0, 2.0]])  # a perfect sample and one at the ceiling
+    light, heavy = expected_cost_exact(s, weights=np.array([[1.0, 0.0]])), \
+        expected_cost_exact(s, weights=np.array([[0.0, 1.0]]))
+    assert light[0] == pytest.approx(0.01, abs=1e-6)  # E[Z^2] h^2 = 0.01
+    assert heavy[0] == pytest.approx(3.7, abs=0.2)
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        expected_cost_exact(s, weights=np.array([[1.0, -1.0]]))
+    assert np.isnan(expected_cost_exact(s, weights=np.zeros((1, 2)))[0])

@@ -121,48 +121,82 @@ def _per_sample_cost_exact(mu: np.ndarray, h: float, p: float, x_max: float) -> 
     return out
 
 
+def _weights(samples: np.ndarray, weights: np.ndarray | None) -> np.ndarray | None:
+    """Sample weights [..., S] checked against ``samples`` (None: every sample weighs 1)."""
+    if weights is None:
+        return None
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != samples.shape:
+        raise ValueError(f"weights {w.shape} must have the samples' shape {samples.shape}")
+    valid = ~np.isnan(samples)
+    if (valid & ~(np.isfinite(w) & (w >= 0))).any():
+        raise ValueError("weights of samples must be finite and >= 0")
+    return np.where(valid, w, 0.0)
+
+
 def expected_cost_exact(
     samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
-    chunk: int = 4_000_000,
+    chunk: int = 4_000_000, weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """Exact E[c(X)] under the KDE of ``samples`` [..., S] (NaN = padding, inf = failure).
 
-    The KDE is an equal mixture of N(x_i, h^2), so E[c] is the mean over samples of each
-    kernel's expected cost: the normal's raw moment far from the fold and the ceiling,
-    truncated-normal moments near them (integer p), quadrature otherwise. Returns [...];
-    NaN where there is no sample.
+    The KDE is a mixture of N(x_i, h^2) with weights ``weights`` [..., S] (default: equal),
+    so E[c] is the weighted mean over samples of each kernel's expected cost: the normal's
+    raw moment far from the fold and the ceiling, truncated-normal moments near them
+    (integer p), quadrature otherwise. Returns [...]; NaN where there is no sample (or no
+    weight).
     """
     x = np.asarray(samples, dtype=np.float64)
+    w_all = _weights(x, weights)
     shape = x.shape[:-1]
     flat = x.reshape(-1, x.shape[-1])
+    wflat = None if w_all is None else w_all.reshape(flat.shape)
     out = np.empty(len(flat))
     rows = max(1, chunk // max(1, flat.shape[1]))
     for i in range(0, len(flat), rows):
         blk = flat[i : i + rows]
         valid = ~np.isnan(blk)
-        n = valid.sum(axis=1)
         # padding -> 0 (masked below); failures (inf) land in the "far" branch: x_max^p
         c = _per_sample_cost_exact(np.where(valid, np.abs(blk), 0.0).ravel(), h, p, x_max)
         c = np.where(valid, c.reshape(blk.shape), 0.0)
+        if wflat is None:
+            n = valid.sum(axis=1)
+            num = c.sum(axis=1)
+        else:
+            wb = wflat[i : i + rows]
+            n = wb.sum(axis=1)
+            num = (wb * c).sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            out[i : i + rows] = np.where(n > 0, c.sum(axis=1) / n, np.nan)
+            out[i : i + rows] = np.where(n > 0, num / n, np.nan)
     return out.reshape(shape)
+
+
+def _cost_of_draws(draws: np.ndarray, p: float, x_max: float) -> np.ndarray:
+    """c of KDE draws [R x n] float32, in place: min(|x|, x_max)^p (inf, a failure: x_max^p)."""
+    c = np.minimum(np.abs(draws, out=draws), np.float32(x_max), out=draws)
+    if p == 2:
+        c *= c
+    elif p != 1:
+        c **= np.float32(p)
+    return c
 
 
 def expected_cost_mc(
     samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
     n: int = 10_000, rng: np.random.Generator | None = None, chunk_draws: int = 200_000,
-    with_se: bool = True,
+    with_se: bool = True, weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Monte Carlo E[c(X)] (the paper's method): draw ``n`` points from the KDE and average.
 
-    A KDE draw picks one sample uniformly and adds h * N(0, 1); a failure sample stays a
-    failure. Returns (mean, standard error), each [...]; NaN where there is no sample.
-    Memory is bounded by ``chunk_draws`` values at a time. Deterministic for a seeded ``rng``,
-    whatever the chunking. ``with_se=False`` skips the standard error (returned as NaN).
+    A KDE draw picks one sample (uniformly, or with probability proportional to ``weights``
+    [..., S]) and adds h * N(0, 1); a failure sample stays a failure. Returns (mean,
+    standard error), each [...]; NaN where there is no sample. Memory is bounded by
+    ``chunk_draws`` values at a time. Deterministic for a seeded ``rng``, whatever the
+    chunking. ``with_se=False`` skips the standard error (returned as NaN).
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     x = np.asarray(samples, dtype=np.float64)
+    w_all = _weights(x, weights)
     shape = x.shape[:-1]
     flat = x.reshape(-1, x.shape[-1])
     valid = ~np.isnan(flat)
@@ -179,7 +213,23 @@ def expected_cost_mc(
     u = rng.random(n, dtype=np.float32)
     z = (h * rng.standard_normal(n, dtype=np.float32)).astype(np.float32)
     rows = max(1, chunk_draws // max(1, n))
-    x_max32 = np.float32(x_max)
+
+    def store(r: np.ndarray, c: np.ndarray) -> None:
+        mean[r] = c.mean(axis=1, dtype=np.float64)
+        if with_se and n > 1:
+            se[r] = c.std(axis=1, ddof=1, dtype=np.float64) / np.sqrt(n)
+
+    if w_all is not None:  # inverse CDF of each row's weights, on the same uniform draws
+        wp = np.take_along_axis(w_all.reshape(flat.shape), order, axis=1)
+        cdf = np.cumsum(wp, axis=1)
+        live = np.flatnonzero((counts > 0) & (cdf[:, -1] > 0))
+        for i in range(0, len(live), rows):
+            r = live[i : i + rows]
+            k = np.stack([np.minimum(np.searchsorted(cdf[j] / cdf[j, -1], u, side="right"),
+                                     counts[j] - 1) for j in r])
+            draws = np.take_along_axis(packed[r], k, axis=1) + z[None, :]
+            store(r, _cost_of_draws(draws, p, x_max))
+        return mean.reshape(shape), se.reshape(shape)
     # Rows with the same number of samples share the same draw indices: gather by columns.
     for cnt in np.unique(counts[counts > 0]):
         k = np.minimum((u * cnt).astype(np.int64), cnt - 1)
@@ -188,24 +238,20 @@ def expected_cost_mc(
             r = todo[i : i + rows]
             draws = packed[r][:, k]
             draws += z[None, :]
-            c = np.minimum(np.abs(draws, out=draws), x_max32, out=draws)  # inf (failure) -> x_max
-            if p == 2:
-                c *= c
-            elif p != 1:
-                c **= np.float32(p)
-            mean[r] = c.mean(axis=1, dtype=np.float64)
-            if with_se and n > 1:
-                se[r] = c.std(axis=1, ddof=1, dtype=np.float64) / np.sqrt(n)
+            store(r, _cost_of_draws(draws, p, x_max))
     return mean.reshape(shape), se.reshape(shape)
 
 
-def expected_cost(samples: np.ndarray, conf: CostConfig | None = None) -> np.ndarray:
-    """E[c(X)] by the configured method (``mc``, the paper's, or ``exact``)."""
+def expected_cost(samples: np.ndarray, conf: CostConfig | None = None,
+                  weights: np.ndarray | None = None) -> np.ndarray:
+    """E[c(X)] by the configured method (``mc``, the paper's, or ``exact``); ``weights``
+    [..., S] weight the KDE's kernels (default: equal, the paper's)."""
     conf = conf or CostConfig()
     if conf.method == "exact":
-        return expected_cost_exact(samples, conf.bandwidth, conf.p, conf.x_max)
+        return expected_cost_exact(samples, conf.bandwidth, conf.p, conf.x_max, weights=weights)
     if conf.method == "mc":
         mean, _ = expected_cost_mc(samples, conf.bandwidth, conf.p, conf.x_max, conf.n_samples,
-                                   np.random.default_rng(conf.seed), with_se=False)
+                                   np.random.default_rng(conf.seed), with_se=False,
+                                   weights=weights)
         return mean
     raise ValueError(f"unknown cost method {conf.method!r} (use 'mc' or 'exact')")
