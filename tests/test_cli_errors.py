@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from placecam.cli import main
+from placecam.features import default_conf as features_defaults
 
 DATA = Path(__file__).parent / "data"
 TRAIN = ["--results", str(DATA / "training_results.csv"),
@@ -35,8 +36,7 @@ CASES = {
     "features typo in conf": (["features", "--traverse", "{tmp}", "--out", "{tmp}/f.h5",
                                "--conf", '{"max_keypointz": 5}'],
                               r"^error: features: unknown option 'max_keypointz'; valid: "
-                              r"first_octave, max_keypoints, peak_threshold, resize, type, "
-                              r"upright$"),
+                              + re.escape(", ".join(sorted(features_defaults))) + "$"),
     "features bad integer": (["features", "--traverse", "{tmp}", "--out", "{tmp}/f.h5",
                               "--max-keypoints", "many"], r"^error: --max-keypoints: .*integer"),
     "map without mapping": (["map", "--out", "{tmp}/m"],

@@ -9,6 +9,7 @@ import pytest
 from placecam.cli import main
 from placecam.config import load_config
 from placecam.errors import InputError
+from placecam.localize import default_conf as localize_defaults
 
 CASES = {
     "p = -1": ("[selection.cost]\np = -1", "selection.cost.p: must be a finite number > 0, got -1"),
@@ -49,8 +50,7 @@ CASES = {
                        "oracle_frame"),
     "weak_cost -1": ("[evaluate]\nweak_cost = -1", "evaluate.weak_cost: must be a finite number > 0, got -1"),
     "typo in localize": ("[localize]\ntop_kk = 3", "localize: unknown option 'top_kk'; valid: "
-                         "bridge_gnss_gaps, cache_size, features, gpnp, matching, pnp, prior, "
-                         "prior_dims, top_k"),
+                         + ", ".join(sorted(localize_defaults))),
     "typo nested": ("[localize.pnp]\nmax_eror_px = 3", "localize.pnp: unknown option "
                     "'max_eror_px'; valid: confidence, estimator, max_error_px, max_num_trials, "
                     "min_num_inliers, seed"),
