@@ -1,6 +1,8 @@
 """Local features per image, cached per traverse in HDF5 (hloc-style, keyed by image name).
 
-Default: pycolmap SIFT on CPU (one thread per extractor; parallelize across images). Precomputed
+Extractors (``features.extractor``): ``sift`` (default: pycolmap SIFT on CPU, one thread per
+extractor; parallelize across images), and the learned ``xfeat``, ``aliked`` and ``disk``
+(:mod:`placecam.learned`, the optional extra ``placecam[learned]``, CPU or GPU). Precomputed
 kapture local features (e.g. R2D2 keypoints + descriptors) can be imported instead with
 :func:`import_kapture_features`, after which the rest of the pipeline runs unchanged.
 
@@ -10,9 +12,13 @@ HDF5 layout, one group per image name (the kapture record name, e.g. ``FL/000012
                          at (0.5, 0.5))
     <name>/scales        [N] float32 (1.0 when unknown)
     <name>/orientations  [N] float32 radians (0.0 when unknown)
-    <name>/descriptors   [N x D] uint8 (SIFT) or float32 (imported)
+    <name>/descriptors   [N x D] uint8 (SIFT, D = 128) or float32 (learned: unit length, XFeat
+                         D = 64, ALIKED and DISK D = 128; imported: as stored)
+    <name>/scores        [N] float32 detection scores, learned extractors only (keypoints are
+                         sorted by them, best first)
     <name>.attrs         image_size = (width, height); error = "<reason>" for a failed image
-    /.attrs              conf (JSON), placecam_features = 1
+    /.attrs              conf (JSON), placecam_features = 1, extractor (sift, xfeat, aliked,
+                         disk or kapture:<type>), descriptor_dtype, descriptor_dim
 
 A failed image (missing, unreadable, truncated) is stored as an empty group with an ``error``
 attribute, so a resumed run does not retry it and later stages report the reason.
@@ -30,18 +36,40 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, StageError
+from .learned import aliked as learned_aliked
+from .learned import disk as learned_disk
+from .learned import xfeat as learned_xfeat
 from .utils.conf import merge_conf
 from .utils.parallel import one_blas_thread, process_pool
 
 log = logging.getLogger(__name__)
 
+EXTRACTORS = ("sift", "xfeat", "aliked", "disk")
+# Descriptor dtype and dimension of each extractor (recorded in the file's attributes).
+DESCRIPTORS = {"sift": ("uint8", 128), "xfeat": ("float32", 64), "aliked": ("float32", 128),
+               "disk": ("float32", 128)}
+# The keypoint budget of each extractor when ``max_keypoints`` is None (BENCHMARKS.md,
+# "Learned local features and matchers"): XFeat 1024 localizes about as well as 2048 on the
+# tiny world at 0.39x the time per image (nearest-neighbour matching is quadratic in
+# keypoints); ALIKED's score threshold (0.2) keeps fewer than 2048 anyway (1162 at 640x480);
+# DISK 2048 is LightGlue's own setting (at 360x270 DISK finds about 1170).
+MAX_KEYPOINTS = {"sift": 4096, "xfeat": 1024, "aliked": 2048, "disk": 2048}
+
 default_conf: dict = {
-    "type": "sift",
-    "max_keypoints": 4096,
+    "extractor": "sift",  # sift, xfeat, aliked or disk (the learned ones: placecam[learned])
+    "max_keypoints": None,  # keypoint budget; None: the extractor's (MAX_KEYPOINTS)
+    "resize": 1.0,  # image scale applied before extraction; keypoints are mapped back
+    # SIFT
     "first_octave": 0,  # 0: ~330 keypoints on 640x480 street images, localizes as well as -1
     "peak_threshold": 0.02 / 3,
-    "resize": 1.0,  # image scale applied before extraction; keypoints are mapped back
     "upright": False,
+    # the learned extractors' own options (placecam.learned.<name>.default_conf)
+    "xfeat": dict(learned_xfeat.default_conf),
+    "aliked": dict(learned_aliked.default_conf),
+    "disk": dict(learned_disk.default_conf),
+    "device": "cpu",  # learned extractors: cpu, cuda or auto (cuda when available)
+    "threads": 1,  # learned extractors: torch threads per process (workers parallelize)
+    "type": None,  # deprecated name of extractor (earlier releases)
 }
 
 # This process's SIFT extractors by configuration, keyed with the process id: a forked worker
@@ -59,14 +87,14 @@ def quiet_colmap() -> None:
 def _extractor(conf: dict):
     import pycolmap
 
-    key = (os.getpid(), json.dumps(conf, sort_keys=True))
+    key = (os.getpid(), json.dumps(file_conf(conf), sort_keys=True))
     ex = _EXTRACTORS.get(key)
     if ex is None:
         quiet_colmap()
         o = pycolmap.FeatureExtractionOptions()
         o.num_threads = 1
         o.use_gpu = False
-        o.sift.max_num_features = int(conf["max_keypoints"])
+        o.sift.max_num_features = int(conf["max_keypoints"] or MAX_KEYPOINTS["sift"])
         o.sift.first_octave = int(conf["first_octave"])
         o.sift.peak_threshold = float(conf["peak_threshold"])
         o.sift.upright = bool(conf["upright"])
@@ -87,13 +115,56 @@ def read_gray(path: str | Path) -> np.ndarray:
         return np.asarray(im.convert("L"))
 
 
-def extract_array(gray: np.ndarray, conf: dict | None = None) -> dict:
-    """SIFT features of a grayscale uint8 image [H x W].
+def resolve_conf(conf: dict | None, where: str = "features") -> dict:
+    """``conf`` merged over :data:`default_conf` and checked: the extractor is known (the
+    deprecated ``type`` folded into ``extractor``), ``max_keypoints`` is the extractor's budget
+    when None, and a learned extractor's dependencies are installed."""
+    import warnings
 
-    Returns ``keypoints [N x 2]`` (COLMAP pixel convention), ``scales [N]``,
-    ``orientations [N]``, ``descriptors [N x 128] uint8`` and ``image_size (W, H)``.
+    c = merge_conf(default_conf, conf, where)
+    if c["type"] is not None:
+        warnings.warn(f"{where}.type is deprecated; use {where}.extractor", FutureWarning,
+                      stacklevel=3)
+        if (conf or {}).get("extractor", c["type"]) != c["type"]:
+            raise InputError("give extractor only (type is its deprecated name)", f"{where}.type")
+        c["extractor"], c["type"] = c["type"], None
+    if c["extractor"] not in EXTRACTORS:
+        raise InputError(f"unknown extractor {c['extractor']!r}; known: {', '.join(EXTRACTORS)} "
+                         "(or import kapture features with import_kapture_features)",
+                         f"{where}.extractor")
+    if c["max_keypoints"] is None:
+        c["max_keypoints"] = MAX_KEYPOINTS[c["extractor"]]
+    if c["extractor"] != "sift":
+        from .learned.base import require
+
+        require(f"the {c['extractor']} extractor", f"{where}.extractor")
+    return c
+
+
+def file_conf(conf: dict) -> dict:
+    """The options that decide a features file's values (stored in its ``conf`` attribute;
+    a file of other ones is not appended to). SIFT's are those of earlier releases, so their
+    files stay valid; device and threads are not among them."""
+    if conf["extractor"] == "sift":
+        keys = ("max_keypoints", "first_octave", "peak_threshold", "resize", "upright")
+        return {"type": "sift", **{k: conf[k] for k in keys}}
+    name = conf["extractor"]
+    return {"extractor": name, "max_keypoints": conf["max_keypoints"], "resize": conf["resize"],
+            name: conf[name]}
+
+
+def extract_array(gray: np.ndarray, conf: dict | None = None) -> dict:
+    """Features of a grayscale uint8 image [H x W] with ``conf["extractor"]``.
+
+    Returns ``keypoints [N x 2]`` float32 (COLMAP pixel convention), ``scales [N]``,
+    ``orientations [N]``, ``descriptors [N x D]`` (SIFT: uint8, D = 128; learned: float32),
+    ``image_size (W, H)``, ``extractor``, and for learned extractors ``scores [N]``.
     """
-    conf = merge_conf(default_conf, conf, "features")
+    conf = resolve_conf(conf)
+    if conf["extractor"] != "sift":
+        from . import learned
+
+        return {**learned.extract(gray, conf), "extractor": conf["extractor"]}
     h, w = gray.shape[:2]
     img = gray
     s = float(conf["resize"])
@@ -119,6 +190,7 @@ def extract_array(gray: np.ndarray, conf: dict | None = None) -> dict:
         "descriptors": (np.asarray(desc.data, dtype=np.uint8).reshape(len(arr), -1) if len(arr)
                         else np.zeros((0, 128), dtype=np.uint8)),
         "image_size": (int(w), int(h)),
+        "extractor": "sift",
     }
 
 
@@ -163,6 +235,8 @@ def write_features(f, name: str, feats: dict | None, error: str | None = None,
     g.create_dataset("scales", data=np.asarray(feats["scales"], np.float32))
     g.create_dataset("orientations", data=np.asarray(feats["orientations"], np.float32))
     g.create_dataset("descriptors", data=feats["descriptors"])
+    if feats.get("scores") is not None:
+        g.create_dataset("scores", data=np.asarray(feats["scores"], np.float32))
     g.attrs["image_size"] = np.asarray(feats["image_size"], np.int64)
 
 
@@ -182,13 +256,41 @@ def read_features(f, name: str) -> dict:
     g = f[name]
     if "error" in g.attrs:
         raise StageError(str(g.attrs["error"]), None, name)
-    return {
+    out = {
         "keypoints": g["keypoints"][()],
         "scales": g["scales"][()],
         "orientations": g["orientations"][()],
         "descriptors": g["descriptors"][()],
         "image_size": tuple(int(v) for v in g.attrs["image_size"]),
+        "extractor": file_extractor(f),
     }
+    if "scores" in g:
+        out["scores"] = g["scores"][()]
+    return out
+
+
+def file_extractor(f) -> str:
+    """The extractor of an open features file (``sift``, ``xfeat``, ``aliked``, ``disk``, or
+    ``kapture:<keypoints>/<descriptors>`` for imported ones); files of earlier releases name
+    it in their ``conf`` attribute only."""
+    name = f.attrs.get("extractor")
+    if name is not None:
+        return str(name)
+    conf = json.loads(f.attrs.get("conf", "{}"))
+    return str(conf.get("extractor", conf.get("type", "sift")))
+
+
+def stored_conf(path: str | Path) -> dict | None:
+    """The configuration a features file was extracted with, as a features conf (None for
+    imported kapture features)."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        conf = json.loads(f.attrs.get("conf", "{}"))
+    kind = conf.pop("type", None)
+    if kind is not None and kind != "sift":
+        return None
+    return {"extractor": "sift", **conf} if kind == "sift" else conf
 
 
 def list_images(f) -> dict[str, str | None]:
@@ -261,6 +363,9 @@ def _open_features(out_h5: Path, conf: dict, replace: bool):
             "delete it or choose another output", out_h5)
     f.attrs["conf"] = json.dumps(conf, sort_keys=True)
     f.attrs["placecam_features"] = 1
+    name = conf.get("extractor", conf.get("type"))
+    f.attrs["extractor"] = name
+    f.attrs["descriptor_dtype"], f.attrs["descriptor_dim"] = DESCRIPTORS[name]
     return f
 
 
@@ -305,16 +410,13 @@ def extract_traverse(
     """
     from tqdm import tqdm
 
-    conf = merge_conf(default_conf, conf, "features")
-    if conf["type"] != "sift":
-        raise InputError(f"unknown feature type {conf['type']!r} (use 'sift', or import kapture "
-                         "features with import_kapture_features)", "features.type")
+    conf = resolve_conf(conf)
     jobs = _jobs(traverse_dir, conf, cameras)
     out_h5 = Path(out_h5)
     pool = process_pool(workers, quiet_colmap) if workers > 1 and len(jobs) > 1 else None
     n_fail = 0
     try:
-        with _open_features(out_h5, conf, replace) as f:
+        with _open_features(out_h5, file_conf(conf), replace) as f:
             todo = _stale(f, jobs)
             log.info("%s: %d images, %d to extract", traverse_dir, len(jobs), len(todo))
             results = (pool.map(_extract_job, todo, chunksize=8) if pool and len(todo) > 1
@@ -388,6 +490,9 @@ def import_kapture_features(
     with h5py.File(tmp, "w") as f:
         f.attrs["conf"] = json.dumps({"type": f"kapture:{kt}/{dt}", "pixel_offset": pixel_offset})
         f.attrs["placecam_features"] = 1
+        f.attrs["extractor"] = f"kapture:{kt}/{dt}"
+        f.attrs["descriptor_dtype"] = np.dtype(dsc.dtype).name
+        f.attrs["descriptor_dim"] = int(dsc.dsize)
         for _ts, sid, name in kapture.flatten(kd.records_camera, is_sorted=True):
             if name not in kps or name not in dsc:
                 write_features(f, name, None, f"no kapture features of type {kt}/{dt}")

@@ -56,7 +56,8 @@ default_conf: dict = {
     "prior": "auto",  # "auto" (GNSS, else ground-truth positions), "gnss" or "pose"
     "bridge_gnss_gaps": True,  # a frame without a fix takes the fix interpolated in time (odometry)
     "prior_dims": 2,  # retrieval distance over x, y (2) or x, y, z (3)
-    "matching": dict(matching.default_conf),
+    # matcher, matching (nn-ratio's options), nn-mutual, lightglue, lighterglue, device, threads
+    **matching.matcher_defaults(),
     "pnp": dict(pnp.default_conf),
     "gpnp": {**pnp.default_conf, "estimator": "poselib"},
     "features": dict(features_mod.default_conf),  # for query images not in the features file

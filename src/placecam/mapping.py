@@ -43,7 +43,8 @@ JOINT = "joint"
 
 default_conf: dict = {
     "pairs": dict(pairs.default_conf),
-    "matching": dict(matching.default_conf),
+    # matcher, matching (nn-ratio's options), nn-mutual, lightglue, lighterglue, device, threads
+    **matching.matcher_defaults(),
     "verify_max_error_px": 4.0,  # Sampson distance to the known epipolar line
     "min_verified_matches": 15,
     "filter_max_reproj_error_px": 4.0,
@@ -93,17 +94,24 @@ def _collect_images(traverse, features_h5, cameras):
 
 
 def _match_pairs(images, cams, conf):
-    """Verified matches per pair: dict (i, j) -> [M x 2] keypoint indices."""
+    """Verified matches per pair: dict (i, j) -> [M x 2] keypoint indices.
+
+    ``conf["matcher"]`` matches each pair (nearest neighbours, or LightGlue / LighterGlue on
+    features of their extractor: checked before any pair is matched)."""
+    extractors = sorted({im["feats"].get("extractor", "sift") for im in images})
+    if len(extractors) > 1:
+        raise InputError(f"the mapping features mix extractors {extractors}", "mapping.matcher")
+    pm = matching.pair_matcher(conf, extractors[0], "mapping.matcher")
     centers = np.array([im["pose"].center for im in images])
     axes = np.array([im["pose"].R[2] for im in images])  # optical axis in world
     pr = pairs.pairs_from_poses(centers, axes, conf["pairs"])
     pcs = {c: cams[c].to_pycolmap() for c in cams}
-    desc = [matching.normalize_descriptors(im["feats"]["descriptors"]) for im in images]
+    desc = [pm.prepare(im["feats"]) for im in images]
     xn = [pcs[im["camera"]].cam_from_img(im["feats"]["keypoints"].astype(np.float64))
           if len(im["feats"]["keypoints"]) else np.zeros((0, 2)) for im in images]
     out = {}
     for i, j in pr:
-        m = matching.match_descriptors(desc[i], desc[j], conf["matching"], normalized=True)
+        m = pm.match(desc[i], desc[j])
         if len(m) < conf["min_verified_matches"]:
             continue
         f = 0.5 * (_focal(cams[images[i]["camera"]]) + _focal(cams[images[j]["camera"]]))

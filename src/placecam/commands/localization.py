@@ -11,6 +11,44 @@ from .options import deprecated, hidden, json_conf, names, out_dir, with_flags
 
 _CONF = typer.Option(None, "--conf", help="more options: a JSON file or inline JSON.")
 _WORKERS = typer.Option(1, "--workers", help="worker processes.")
+_EXTRACTOR = typer.Option(None, "--extractor",
+                          help="sift (default), xfeat, aliked or disk (learned: placecam[learned]).")
+_MATCHER = typer.Option(None, "--matcher", help="nn-ratio (default), nn-mutual, lightglue "
+                                                "(aliked, disk) or lighterglue (xfeat).")
+_DEVICE = typer.Option(None, "--device", help="learned models: cpu (default), cuda or auto.")
+
+
+def _features_conf(conf: dict, extractor: str | None, device: str | None) -> dict:
+    """A features conf with the typed flags set, checked now (before any work)."""
+    from ..features import resolve_conf
+
+    c = with_flags(conf, extractor=extractor, device=device)
+    resolve_conf(c)
+    return c
+
+
+def _matcher_conf(conf: dict, matcher: str | None, device: str | None, extractor: str | None,
+                  where: str) -> dict:
+    """A mapping or localize conf with ``--matcher`` and ``--device`` set, the matcher checked
+    against the features' extractor (None: not known) before any work."""
+    from ..localization.matching import check_matcher
+
+    c = with_flags(conf, matcher=matcher, device=device)
+    if "matcher" in c or extractor not in (None, "sift"):
+        check_matcher(c.get("matcher", "nn-ratio"), extractor, f"{where}.matcher")
+    return c
+
+
+def _stored_extractor(path: Path) -> str | None:
+    """The extractor of an existing features file (None: no file yet)."""
+    if not path.exists():
+        return None
+    import h5py
+
+    from ..features import file_extractor
+
+    with h5py.File(path, "r") as f:
+        return file_extractor(f)
 
 
 def register(app: typer.Typer) -> None:
@@ -23,9 +61,12 @@ def register(app: typer.Typer) -> None:
 def features_cmd(
     traverse: Path = typer.Option(..., "--traverse", "-t", help="kapture dataset folder."),
     out: Path = typer.Option(..., "--out", "-o", help="output HDF5 file (resumed if present)."),
-    max_keypoints: int = typer.Option(None, help="SIFT: maximum keypoints per image (4096)."),
+    extractor: str = _EXTRACTOR,
+    max_keypoints: int = typer.Option(None, help="keypoint budget per image (the extractor's: "
+                                                 "SIFT 4096, XFeat 1024, ALIKED, DISK 2048)."),
     resize: float = typer.Option(None, help="image scale before extraction (1.0)."),
     first_octave: int = typer.Option(None, help="SIFT first octave (0; -1 upsamples: slower)."),
+    device: str = _DEVICE,
     workers: int = _WORKERS,
     import_kapture: bool = typer.Option(
         False, help="import the dataset's precomputed kapture local features instead."),
@@ -39,8 +80,8 @@ def features_cmd(
 
     if out.is_dir():
         raise InputError("is a folder; give the HDF5 file to write", f"--out {out}")
-    c = with_flags(json_conf(conf), max_keypoints=max_keypoints, resize=resize,
-                   first_octave=first_octave)
+    c = _features_conf(with_flags(json_conf(conf), max_keypoints=max_keypoints, resize=resize,
+                                  first_octave=first_octave), extractor, device)
     r = api.extract_features(traverse=traverse, out=out, conf=c, workers=workers,
                              import_kapture=import_kapture, keypoints_type=keypoints_type,
                              descriptors_type=descriptors_type)
@@ -58,6 +99,9 @@ def map_cmd(
     cameras: str = typer.Option(None, help="comma-separated cameras (default: all)."),
     workers: int = _WORKERS,
     min_track_length: int = typer.Option(None, help="shortest track a 3D point keeps (2)."),
+    extractor: str = _EXTRACTOR,
+    matcher: str = _MATCHER,
+    device: str = _DEVICE,
     conf: str = _CONF,
     mapping_m: Path = hidden("-m"),
 ) -> None:
@@ -68,14 +112,19 @@ def map_cmd(
     mapping = deprecated(mapping, mapping_m, "--mapping", "-m")
     if mapping is None:
         raise InputError("missing: the kapture mapping dataset", "--mapping")
+    from ..features import stored_conf
     from ..mapping import default_conf
     from ..utils.conf import merge_conf
 
     out = out_dir(out)
-    c = with_flags(json_conf(conf), min_track_length=min_track_length)
-    merge_conf(default_conf, c, "mapping")  # refused before any work
     fh5 = features or out / "features.h5"
-    api.extract_features(traverse=mapping, out=fh5, workers=workers)
+    stored = stored_conf(fh5) if fh5.exists() and extractor is None else None
+    fc = _features_conf(stored or {}, extractor, device)
+    ex = extractor or _stored_extractor(fh5) or "sift"
+    c = _matcher_conf(with_flags(json_conf(conf), min_track_length=min_track_length), matcher,
+                      device, ex, "mapping")
+    merge_conf(default_conf, c, "mapping")  # refused before any work
+    api.extract_features(traverse=mapping, out=fh5, workers=workers, conf=fc or None)
     r = api.build_maps(mapping=mapping, features=fh5, out=out, conf=c, joint=not per_camera,
                        cameras=names(cameras, "--cameras"))
     typer.echo(f"{'map':8s} {'images':>7s} {'points':>8s} {'track':>6s} {'reproj_px':>9s}")
@@ -104,6 +153,8 @@ def localize_cmd(
     cameras: str = typer.Option(None, help="comma-separated cameras (default: all)."),
     top_k: int = typer.Option(None, help="map images matched per query image (8)."),
     prior: str = typer.Option(None, help="coarse prior: auto, gnss or pose (auto)."),
+    matcher: str = _MATCHER,
+    device: str = _DEVICE,
     conf: str = _CONF,
     maps_old: Path = hidden("--maps"),
     frame_old: str = hidden("--frame"),
@@ -119,10 +170,11 @@ def localize_cmd(
     one_of(error_frame, ("rig", "camera"), "--error-frame")
     if selection is not None and selection.is_dir():
         selection = selection / "selection.json"
+    c = _localize_conf(with_flags(json_conf(conf), top_k=top_k, prior=prior), matcher, device,
+                       maps_dir, mapping, mapping_features)
     r = api.localize(maps_dir=maps_dir, query=query, out=out, mapping=mapping,
                      mapping_features=mapping_features, query_features=query_features,
-                     conf=with_flags(json_conf(conf), top_k=top_k, prior=prior),
-                     selection=selection, workers=workers, gpnp=gpnp, error_frame=error_frame,
+                     conf=c, selection=selection, workers=workers, gpnp=gpnp, error_frame=error_frame,
                      cameras=names(cameras, "--cameras"))
     for cam, g in r.table.groupby("camera"):
         ok = g["success"]
@@ -130,3 +182,26 @@ def localize_cmd(
         typer.echo(f"{cam:6s} {int(ok.sum()):5d}/{len(g):<5d} localized, median t_err "
                    f"{med:.3f} m, {g['runtime_s'].mean():.3f} s/image")
     typer.echo(str(r.path))
+
+
+def _localize_conf(conf: dict, matcher: str | None, device: str | None, maps_dir: Path,
+                   mapping: Path | None, mapping_features: Path | None) -> dict:
+    """The localize conf with ``--matcher`` and ``--device``, the matcher checked against the
+    map's features, and query images extracted on the fly as the map's were (unless
+    ``features`` is given)."""
+    from ..errors import InputError
+    from ..features import stored_conf
+    from ..mapping import maps_inputs
+
+    try:
+        fh5 = maps_inputs(maps_dir, mapping, mapping_features)[1]
+    except InputError:
+        fh5 = None  # the localize stage says what is missing
+    ex = _stored_extractor(fh5) if fh5 is not None else None
+    c = _matcher_conf(conf, matcher, device, ex, "localize")
+    stored = stored_conf(fh5) if fh5 is not None and fh5.exists() else None
+    if "features" not in c and stored is not None and stored.get("extractor") != "sift":
+        c["features"] = stored
+    if device is not None:
+        c["features"] = {**c.get("features", {}), "device": device}
+    return c

@@ -56,14 +56,25 @@ class FrameJob:
 
 
 def correspondences(feats: dict, cmap: CameraMap, prior_xy: np.ndarray, conf: dict):
-    """2D-3D correspondences of a query image: (points2D [N x 2], points3D [N x 3], kp indices)."""
+    """2D-3D correspondences of a query image: (points2D [N x 2], points3D [N x 3], kp indices).
+
+    The query is matched to the ``top_k`` map images nearest the prior with ``conf["matcher"]``
+    (``nn-ratio``, the default, as in earlier releases; a learned matcher needs the query's
+    and the map's features to be of its extractor)."""
     dims = int(conf["prior_dims"])
     top = pairs.nearest_images(prior_xy[:dims], cmap.centers[:, :dims], int(conf["top_k"]))
-    dq = matching.normalize_descriptors(feats["descriptors"])
+    if conf["matcher"] == "nn-ratio":
+        dq = matching.normalize_descriptors(feats["descriptors"])
+        match = lambda k: matching.match_descriptors(  # noqa: E731
+            dq, cmap.descriptors(k), conf["matching"], normalized=True)
+    else:
+        pm = matching.pair_matcher(conf, feats.get("extractor", "sift"), "localize.matcher")
+        pq = pm.prepare(feats)
+        match = lambda k: pm.match(pq, matching.prepared_map_image(  # noqa: E731
+            pm, cmap.features_h5, cmap.names[k], conf["cache_size"]))
     pairs_2d3d = []
     for k in top:
-        m = matching.match_descriptors(dq, cmap.descriptors(int(k)), conf["matching"],
-                                       normalized=True)
+        m = match(int(k))
         if len(m) == 0:
             continue
         p = cmap.p3d_idx[int(k)][m[:, 1]]
