@@ -258,3 +258,22 @@ def case(tmp_path_factory, kind: str = "rig") -> dict:
            "maps": root / "maps", "bad": bad, "cameras": cams}
     _CASES[kind] = out
     return out
+
+
+def count_localized_frames(monkeypatch, die_after: int | None = None) -> list[int]:
+    """Record the timestamp of every frame the localizer localizes (the returned list); with
+    ``die_after``, a KeyboardInterrupt (a kill) comes after that many frames."""
+    from placecam.localization.frame import FrameLocalizer
+
+    orig = getattr(FrameLocalizer.localize, "unpatched", FrameLocalizer.localize)
+    calls: list[int] = []
+
+    def counting(self, job):
+        if die_after is not None and len(calls) == die_after:
+            raise KeyboardInterrupt
+        calls.append(job.timestamp)
+        return orig(self, job)
+
+    counting.unpatched = orig
+    monkeypatch.setattr(FrameLocalizer, "localize", counting)
+    return calls

@@ -10,12 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kapture_fixtures import case
+from kapture_fixtures import case, count_localized_frames
 from placecam import localize
 from placecam.data.kapture_io import read_traverse
 from placecam.data.results import GPNP, RESULT_COLUMNS, validate_results
 from placecam.errors import InputError, StageError
-from placecam.localization.frame import FrameLocalizer
 from placecam.utils.geometry import pose_errors
 
 
@@ -106,22 +105,11 @@ def test_a_killed_run_resumes_without_recomputing_finished_frames(rig, rig_resul
                                                                   monkeypatch):
     df, _ = rig_results
     out = tmp_path / "r.parquet"
-    orig = FrameLocalizer.localize
-    calls = []
-
-    def dying(self, job):
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        calls.append(job.timestamp)
-        return orig(self, job)
-
-    monkeypatch.setattr(FrameLocalizer, "localize", dying)
+    count_localized_frames(monkeypatch, die_after=2)
     with pytest.raises(KeyboardInterrupt):
         _run(rig, out)
     assert not out.exists() and out.with_name(out.name + ".partial.jsonl").exists()
-    calls.clear()
-    monkeypatch.setattr(FrameLocalizer, "localize",
-                        lambda self, j: calls.append(j.timestamp) or orig(self, j))
+    calls = count_localized_frames(monkeypatch)
     df2 = pd.read_parquet(_run(rig, out))
     assert len(calls) == 3 and calls == [1002, 1003, 1004]
     cols = [c for c in df.columns if c != "runtime_s"]

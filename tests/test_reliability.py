@@ -13,11 +13,10 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from kapture_fixtures import case
+from kapture_fixtures import case, count_localized_frames
 from placecam import features, localize, mapping
 from placecam.cli import main
 from placecam.errors import InputError
-from placecam.localization.frame import FrameLocalizer
 
 
 @pytest.fixture(scope="module")
@@ -103,25 +102,14 @@ def test_maps_of_another_mapping_traverse_are_rebuilt_not_reused(rig, tmp_path):
 
 def test_a_localize_checkpoint_of_other_maps_is_discarded(rig, tmp_path, monkeypatch):
     out = tmp_path / "r.parquet"
-    orig = FrameLocalizer.localize
-    calls = []
-
-    def dying(self, job):
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        calls.append(job.timestamp)
-        return orig(self, job)
-
-    monkeypatch.setattr(FrameLocalizer, "localize", dying)
+    count_localized_frames(monkeypatch, die_after=2)
     with pytest.raises(KeyboardInterrupt):
         _localize(rig, rig["query"], out, rig["query_h5"])
     assert out.with_name(out.name + ".partial.jsonl").exists()
     maps2 = _copy(rig["maps"], tmp_path / "maps2")
     stats = maps2 / "stats.json"
     stats.write_text(stats.read_text().replace('"num_pairs"', '"num_pairs" ', 1))  # other maps
-    calls.clear()
-    monkeypatch.setattr(FrameLocalizer, "localize",
-                        lambda self, j: calls.append(j.timestamp) or orig(self, j))
+    calls = count_localized_frames(monkeypatch)
     _localize(rig, rig["query"], out, rig["query_h5"], maps=maps2)
     assert len(calls) == 5  # every frame again, none taken from the old checkpoint
 
