@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from placecam.errors import InputError
 from placecam.synth import SCENARIOS, build, generate
 from placecam.synth.mesh import GROUND_CHUNK
 from placecam.synth.rig import CAMERA_NAMES
@@ -632,7 +633,7 @@ def test_a_failed_image_write_is_raised_by_the_block_that_wrote_it(tmp_path):
         (root / c).mkdir(parents=True)
     (root / CAMERA_NAMES[-1]).write_text("a file where a folder should be")
     try:
-        with pytest.raises(OSError):
+        with pytest.raises(InputError, match="a file stands where its folder should be"):
             fr.render_frames("query", [0, 1], root)
         good = tmp_path / "good"
         for c in CAMERA_NAMES:

@@ -19,6 +19,9 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".placecam.", suffix=".tmp", dir=path.parent)
+    except (FileExistsError, NotADirectoryError) as exc:  # a file where a folder goes
+        raise InputError("cannot write it: a file stands where its folder should be",
+                         path) from exc
     except OSError as exc:
         raise os_error(exc, path) from exc
     os.close(fd)
