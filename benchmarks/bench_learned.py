@@ -72,12 +72,16 @@ def speed_one(world: Path, extractor: str, n: int, threads: int) -> dict:
         feats[size] = out
     if threads == 1:
         _time_matchers(res, extractor, feats["640x480"], n, matching)
+        if extractor == "xfeat":  # LighterGlue's time against the budget: 4096 keypoints, cut
+            big = [features.extract_image(p, {"extractor": "xfeat", "max_keypoints": 4096})
+                   for p in imgs[:n]]
+            _lighterglue_budgets(res, big, n, matching)
     res["peak_rss_mib"] = peak_rss_mib()
     return res
 
 
 def _time_matchers(res: dict, extractor: str, feats: list[dict], n: int, matching) -> None:
-    budgets = {"xfeat": (512, 1024, 2048, 4096)}.get(extractor, ())
+    budgets = ()
     for ex, m in PAIRS:
         if ex != extractor:
             continue
@@ -99,9 +103,25 @@ def _time_matchers(res: dict, extractor: str, feats: list[dict], n: int, matchin
                 res["match_ms"][f"lighterglue@{k}"] = 1000 * t
 
 
-def speed(world: Path, n: int) -> dict:
+def _lighterglue_budgets(res: dict, feats: list[dict], n: int, matching) -> None:
+    conf = matching.matcher_defaults()
+    conf["matcher"] = "lighterglue"
+    pm = matching.pair_matcher(conf, "xfeat")
+    for k in (512, 1024, 2048, 4096):  # the best k keypoints (sorted by score)
+        sub = [{**f, "keypoints": f["keypoints"][:k], "descriptors": f["descriptors"][:k]}
+               for f in feats]
+        prep = [pm.prepare(f) for f in sub]
+        pairs = [(prep[i], prep[i + 1]) for i in range(n - 1)]
+        t, out = _median_time(lambda ab, pm=pm: pm.match(*ab), pairs)
+        res["match_ms"][f"lighterglue@{k}"] = 1000 * t
+        res["matches"][f"lighterglue@{k}"] = float(np.median([len(x) for x in out]))
+
+
+def speed(world: Path, n: int, only: list[str] | None = None) -> dict:
     rows = []
     for ex in EXTRACTORS:
+        if only and ex not in only:
+            continue
         for threads in ((1, 2) if ex in ("sift", "xfeat") else (1,)):
             if ex == "sift" and threads == 2:
                 continue
@@ -434,9 +454,31 @@ def _single_cameras(d: dict, folder: Path, cams: list[str]) -> list[str]:
     return rows
 
 
+# Measured by hand (not by this script), kept here so that the report carries them.
+INSTALL = [
+    "*Install.* `/usr/bin/time -f \"%e s wall, %M KB peak\" bash -c 'python3.11 -m venv .venv "
+    "&& . .venv/bin/activate && python -m pip install -q --upgrade pip && python -m pip "
+    "install -q -e \".[dev,learned]\"'` in a copy of the working tree under /tmp: 119 s wall "
+    "(another job on the cores), the virtual environment 6.9 GB (torch 2.14.1+cu130 with its "
+    "CUDA libraries 5.5 GB; every wheel from this machine's wheel store). The default "
+    "`pip install -e \".[dev]\"` installs no torch (a test imports every stage and checks).",
+    "",
+    "*Speed target* (XFeat extraction plus matching within 2x SIFT's per-image localization "
+    "time at 640x480): met with XFeat's default budget of 1024 keypoints and `nn-mutual` "
+    "(breakdown below: 84 + 93 ms = 177 ms against SIFT's 100 ms, 1.8x; end to end with PnP "
+    "1.95x, and `runtime_s` 0.164-0.171 s against 0.083 s, 2.0x), not with 2048 keypoints "
+    "(2.8x: nearest-neighbour matching is quadratic in the keypoints, 180 ms for 8 map "
+    "images) nor with LighterGlue (12.5x; 3.6x with 2 map images). What moves it: the budget "
+    "(above), the map images matched per query (`top_k` 4: 1.6x, 2: 1.15x), resizing (at "
+    "360x270 XFeat extracts in 27 ms, SIFT in 35 ms) and threads (one torch thread per "
+    "process: two were 9-20x slower on these shared cores).",
+]
+
+
 def write_report() -> Path:
     """benchmarks/results/learned.md from the parts' JSON files."""
-    lines = ["## Learned local features and matchers (`benchmarks/bench_learned.py`)", ""]
+    lines = ["## Learned local features and matchers (`benchmarks/bench_learned.py`)", "",
+             *INSTALL, ""]
     parts = [("speed", "Speed on this CPU", _speed_md), ("tiny", "Accuracy and localization "
              "time on the tiny world", _tiny_md)]
     for key, title, fn in parts:
@@ -453,8 +495,9 @@ def write_report() -> Path:
         if d is not None:
             folder = Path(d["out"])
             lines += [f"### {title}", "", *_experiment_md(d, folder), ""]
-    out = RESULTS / "learned.md"
-    out.write_text("\n".join(lines) + "\n")
+    out = RESULTS / "learned.md"  # the commands ran in benchmarks/
+    text = "\n".join(lines).replace("python bench_learned.py", "python benchmarks/bench_learned.py")
+    out.write_text(text + "\n")
     print(out)
     return out
 
@@ -468,7 +511,8 @@ def main() -> None:
     ap.add_argument("--extractor", default="xfeat")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--n", type=int, default=6)
-    ap.add_argument("--only", default=None, help="tiny: comma-separated setting names")
+    ap.add_argument("--only", default=None, help="tiny: comma-separated setting names; "
+                    "speed: extractors (their rows replace the stored ones)")
     ap.add_argument("--preset", default="demo")
     ap.add_argument("--out", default="/tmp/bl/demo")
     ap.add_argument("--length-m", type=float, default=None)
@@ -490,7 +534,7 @@ def main() -> None:
     cmd = "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:])
     t0 = time.perf_counter()
     if a.part == "speed":
-        res = speed(world, a.n)
+        res = speed(world, a.n, a.only.split(",") if a.only else None)
         key = "speed"
     elif a.part == "tiny":
         res = tiny(world, Path(a.work), a.only.split(",") if a.only else None)
@@ -504,13 +548,19 @@ def main() -> None:
         key = f"experiment_{a.preset}"
     load = os.getloadavg()[0]
     path = RESULTS / f"learned_{key}.json"
-    old = json.loads(path.read_text()) if path.exists() and a.part == "tiny" else {}
+    merge = a.part == "tiny" or (a.part == "speed" and a.only)
+    old = json.loads(path.read_text()) if path.exists() and merge else {}
+    if old and a.part == "speed":  # speed --only: its rows replace the stored ones
+        new = {(r["extractor"], r["threads"]) for r in res["rows"]}
+        res = {"rows": [r for r in old["results"]["rows"]
+                        if (r["extractor"], r["threads"]) not in new] + res["rows"]}
+        old = {**old, "results": {}}
     minutes = (time.perf_counter() - t0) / 60
     if old:  # tiny --only adds settings: keep every command and the total time
         cmd, minutes = f"{old['command']}; {cmd}", old["minutes"] + minutes
     data = {"command": cmd, "machine": machine(), "load_avg_end": load, "out": a.out,
             "minutes": minutes,
-            "results": {**old.get("results", {}), **res} if a.part == "tiny" else res}
+            "results": {**old.get("results", {}), **res} if merge else res}
     path.write_text(json.dumps(data, indent=1, default=str))
     print(path)
 
