@@ -85,3 +85,11 @@ def test_a_missing_logs_file_is_refused_before_any_stage_runs(tmp_path, capsys):
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip() == f"error: {tmp_path / 'logs.csv'}: logs file not found"
     assert not (tmp_path / "exp" / "run.json").exists()
+
+
+def test_a_matcher_that_does_not_fit_the_features_is_refused_before_any_stage(tmp_path):
+    p = tmp_path / "exp.toml"
+    p.write_text('[localize]\nmatcher = "lighterglue"\n')  # SIFT features by default
+    with pytest.raises(InputError, match=r"exp\.toml: localize\.matcher: lighterglue matches "
+                                         r"xfeat features only, and these are sift features"):
+        load_config(p)

@@ -122,9 +122,13 @@ def _check_stage_options(conf: ExperimentConfig) -> None:
     from .utils.conf import merge_conf
     from .utils.validate import one_of
 
-    merge_conf(features.default_conf, conf.features, "features")
-    merge_conf(mapping.default_conf, conf.mapping, "mapping")
+    feats = features.resolve_conf(conf.features or None)  # the extractor, its extra
+    mp = merge_conf(mapping.default_conf, conf.mapping, "mapping")
     loc = merge_conf(localize.default_conf, conf.localize, "localize")
+    from .localization.matching import check_matcher
+
+    check_matcher(mp["matcher"], feats["extractor"], "mapping.matcher")
+    check_matcher(loc["matcher"], feats["extractor"], "localize.matcher")
     one_of(loc["prior"], PRIOR_MODES, "localize.prior")
     for k in ("pnp", "gpnp"):
         one_of(loc[k]["estimator"], ESTIMATORS, f"localize.{k}.estimator")
