@@ -169,6 +169,75 @@ def _on_route(selection: Selection, s: np.ndarray, d: np.ndarray, slice_id: np.n
     return on_route
 
 
+def _per_frame_table(ctx: QueryContext, choices: dict, conf: EvalConfig, slice_id, on_route,
+                     s, seg: pd.DataFrame) -> pd.DataFrame:
+    """One row per policy and frame: the camera it uses, its errors and recall flags."""
+    cam_names = np.array([*ctx.cameras, "gpnp", ""], dtype=object)
+    parts = []
+    for name, ch in choices.items():
+        t, r, sec = _choice_errors(ctx, ch)
+        flags = recall_flags(t, r, conf.thresholds)
+        cam = cam_names[ch.camera_idx]  # index -1 (no choice) picks the trailing ""
+        df = pd.DataFrame({
+            "policy": name, "timestamp": ctx.timestamps, "slice_id": slice_id, "on_route": on_route,
+            "s_m": s, "place_id": ctx.place_idx, "camera": cam, "t_err_m": t, "r_err_deg": r,
+            "n_localized": ch.n_localized, "seconds": sec,
+        })
+        for j in range(len(conf.thresholds)):
+            df[f"recalled_{j}"] = flags[:, j]
+        parts.append(df)
+    per_frame = pd.concat(parts, ignore_index=True)
+    log_of_slice = np.array([*seg["log"].reindex(np.arange(len(seg))).to_numpy(), ""], dtype=object)
+    per_frame["log"] = log_of_slice[per_frame["slice_id"].to_numpy()]
+    return per_frame
+
+
+def _summary_table(pf: pd.DataFrame, selection: Selection, names: list[str],
+                   labels: list[str]) -> pd.DataFrame:
+    """Table I: recall (%) of each policy per (log, threshold), and over all logs."""
+    rec_cols = [f"recalled_{j}" for j in range(len(labels))]
+    by_log = pf.groupby(["policy", "log"], sort=False)[rec_cols].mean() * 100.0
+    overall = pf.groupby("policy", sort=False)[rec_cols].mean() * 100.0
+    overall["log"] = "All"
+    overall = overall.reset_index().set_index(["policy", "log"])
+    allrec = pd.concat([by_log, overall])
+    allrec.columns = labels
+    summary = allrec.stack().unstack(["log"]).unstack()  # policy x (log, threshold)
+    log_order = list(dict.fromkeys(selection.segmentation.slices["log"])) + ["All"]
+    log_order = [lg for lg in log_order if lg in summary.columns.get_level_values(0)]
+    summary = summary.reindex(columns=pd.MultiIndex.from_product([log_order, labels]))
+    return summary.reindex([n for n in names])
+
+
+def _slice_table(pf: pd.DataFrame, seg: pd.DataFrame, conf: EvalConfig, n: int) -> pd.DataFrame:
+    """Recall per policy and slice, and whether the slice failed at each tolerance."""
+    rec_cols = [f"recalled_{j}" for j in range(n)]
+    sl = pf.groupby(["policy", "slice_id"], sort=False)[rec_cols].mean().reset_index()
+    sl["n_frames"] = pf.groupby(["policy", "slice_id"], sort=False).size().to_numpy()
+    sl = sl.join(seg[["log", "env", "s_start_m", "s_end_m"]], on="slice_id")
+    for j in range(n):
+        sl = sl.rename(columns={f"recalled_{j}": f"recall_{j}"})
+        sl[f"failed_{j}"] = sl[f"recall_{j}"] < conf.failure_recall[j]
+    sl["length_km"] = (sl["s_end_m"] - sl["s_start_m"]) / 1000.0
+    return sl
+
+
+def _failure_table(sl: pd.DataFrame, names: list[str], conf: EvalConfig) -> pd.DataFrame:
+    """Failed slices (count, share, km) per policy and tolerance."""
+    frows = []
+    for name in names:
+        x = sl[sl["policy"] == name]
+        for j, (t, r) in enumerate(conf.thresholds):
+            nf = int(x[f"failed_{j}"].sum())
+            frows.append({
+                "policy": name, "tolerance_m": t, "tolerance_deg": r,
+                "failure_recall": conf.failure_recall[j], "failed_slices": nf,
+                "total_slices": len(x), "percent": 100.0 * nf / max(len(x), 1),
+                "km_failed": float(x.loc[x[f"failed_{j}"], "length_km"].sum()),
+            })
+    return pd.DataFrame(frows)
+
+
 def evaluate(
     results: pd.DataFrame, frames: pd.DataFrame, selection: Selection,
     conf: EvalConfig | None = None, source: str = "<query>", frames_source: str | None = None,
@@ -191,59 +260,11 @@ def evaluate(
     seg = selection.segmentation.slices.set_index("slice_id")
     labels = [threshold_label(t, r) for t, r in conf.thresholds]
 
-    cam_names = np.array([*ctx.cameras, "gpnp", ""], dtype=object)
-    parts = []
-    for name, ch in choices.items():
-        t, r, sec = _choice_errors(ctx, ch)
-        flags = recall_flags(t, r, conf.thresholds)
-        cam = cam_names[ch.camera_idx]  # index -1 (no choice) picks the trailing ""
-        df = pd.DataFrame({
-            "policy": name, "timestamp": ctx.timestamps, "slice_id": slice_id, "on_route": on_route,
-            "s_m": s, "place_id": ctx.place_idx, "camera": cam, "t_err_m": t, "r_err_deg": r,
-            "n_localized": ch.n_localized, "seconds": sec,
-        })
-        for j in range(len(labels)):
-            df[f"recalled_{j}"] = flags[:, j]
-        parts.append(df)
-    per_frame = pd.concat(parts, ignore_index=True)
-    log_of_slice = np.array([*seg["log"].reindex(np.arange(len(seg))).to_numpy(), ""], dtype=object)
-    per_frame["log"] = log_of_slice[per_frame["slice_id"].to_numpy()]
+    per_frame = _per_frame_table(ctx, choices, conf, slice_id, on_route, s, seg)
     pf = per_frame[per_frame["on_route"]]
-    rec_cols = [f"recalled_{j}" for j in range(len(labels))]
-
-    by_log = pf.groupby(["policy", "log"], sort=False)[rec_cols].mean() * 100.0
-    overall = pf.groupby("policy", sort=False)[rec_cols].mean() * 100.0
-    overall["log"] = "All"
-    overall = overall.reset_index().set_index(["policy", "log"])
-    allrec = pd.concat([by_log, overall])
-    allrec.columns = labels
-    summary = allrec.stack().unstack(["log"]).unstack()  # policy x (log, threshold)
-    log_order = list(dict.fromkeys(selection.segmentation.slices["log"])) + ["All"]
-    log_order = [lg for lg in log_order if lg in summary.columns.get_level_values(0)]
-    summary = summary.reindex(columns=pd.MultiIndex.from_product([log_order, labels]))
-    summary = summary.reindex([n for n in names])
-
-    sl = pf.groupby(["policy", "slice_id"], sort=False)[rec_cols].mean().reset_index()
-    sl["n_frames"] = pf.groupby(["policy", "slice_id"], sort=False).size().to_numpy()
-    sl = sl.join(seg[["log", "env", "s_start_m", "s_end_m"]], on="slice_id")
-    for j in range(len(labels)):
-        sl = sl.rename(columns={f"recalled_{j}": f"recall_{j}"})
-        sl[f"failed_{j}"] = sl[f"recall_{j}"] < conf.failure_recall[j]
-    sl["length_km"] = (sl["s_end_m"] - sl["s_start_m"]) / 1000.0
-
-    frows = []
-    for name in names:
-        x = sl[sl["policy"] == name]
-        for j, (t, r) in enumerate(conf.thresholds):
-            nf = int(x[f"failed_{j}"].sum())
-            frows.append({
-                "policy": name, "tolerance_m": t, "tolerance_deg": r,
-                "failure_recall": conf.failure_recall[j], "failed_slices": nf,
-                "total_slices": len(x), "percent": 100.0 * nf / max(len(x), 1),
-                "km_failed": float(x.loc[x[f"failed_{j}"], "length_km"].sum()),
-            })
-    failures = pd.DataFrame(frows)
-
+    summary = _summary_table(pf, selection, names, labels)
+    sl = _slice_table(pf, seg, conf, len(labels))
+    failures = _failure_table(sl, names, conf)
     comp = pf.groupby("policy", sort=False).agg(
         cameras_per_frame=("n_localized", "mean"), seconds_per_frame=("seconds", "mean"),
         frames=("timestamp", "size"),

@@ -40,6 +40,7 @@ from .learned import aliked as learned_aliked
 from .learned import disk as learned_disk
 from .learned import xfeat as learned_xfeat
 from .utils.conf import merge_conf
+from .utils.fileio import os_reason
 from .utils.parallel import one_blas_thread, process_pool
 
 log = logging.getLogger(__name__)
@@ -353,7 +354,7 @@ def _open_features(out_h5: Path, conf: dict, replace: bool):
     try:
         f = h5py.File(out_h5, "a")
     except OSError as exc:
-        raise InputError(f"cannot open the features file for writing: {_os_reason(exc)}",
+        raise InputError(f"cannot open the features file for writing: {os_reason(exc)}",
                          out_h5) from exc
     old = f.attrs.get("conf")
     if old is not None and json.loads(old) != conf and len(f.keys()):
@@ -367,15 +368,6 @@ def _open_features(out_h5: Path, conf: dict, replace: bool):
     f.attrs["extractor"] = name
     f.attrs["descriptor_dtype"], f.attrs["descriptor_dim"] = DESCRIPTORS[name]
     return f
-
-
-def _os_reason(exc: OSError) -> str:
-    """The OS's reason in a (possibly HDF5-wrapped) OSError, e.g. 'no space left on device'."""
-    import re
-
-    m = re.search(r"errno = (\d+)", str(exc))
-    code = int(m.group(1)) if m else exc.errno
-    return os.strerror(code).lower() if code else str(exc).splitlines()[0]
 
 
 def _check_space(path: Path, feats: dict | None) -> None:
@@ -431,7 +423,7 @@ def extract_traverse(
                     f.flush()
                     bar.update(1)
     except OSError as exc:
-        raise InputError(_os_reason(exc), out_h5) from exc
+        raise InputError(os_reason(exc), out_h5) from exc
     finally:
         if pool is not None:  # close and join, never terminate: glog would dump stacks
             pool.shutdown(wait=True, cancel_futures=True)

@@ -40,10 +40,19 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def os_reason(exc: OSError) -> str:
+    """The OS's reason in an OSError, e.g. 'no space left on device' (also when HDF5 wrapped
+    it: its message then carries ``errno = N``)."""
+    import re
+
+    m = re.search(r"errno = (\d+)", str(exc))
+    code = int(m.group(1)) if m else exc.errno
+    return os.strerror(code).lower() if code else str(exc).splitlines()[0]
+
+
 def os_error(exc: OSError, path: str | Path) -> InputError:
     """An OS refusal (disk full, read-only file system, ...) as an error naming the file."""
-    reason = os.strerror(exc.errno).lower() if exc.errno else str(exc)
-    return InputError(reason, path)
+    return InputError(os_reason(exc), path)
 
 
 def write_text(path: str | Path, text: str) -> Path:
