@@ -75,15 +75,20 @@ def test_a_missing_image_restored_later_is_no_longer_a_cached_failure(rig, tmp_p
 def test_another_traverse_with_the_same_image_names_is_extracted_again(rig, tmp_path):
     h5 = tmp_path / "q.h5"
     features.extract_traverse(rig["query"], h5, progress=False)
-    other = _copy(rig["mapping"], tmp_path / "m")  # other images, some with the same names
-    names = {n for n in features.list_images(h5py.File(h5, "r"))}
+    other = _copy(rig["query"], tmp_path / "other")  # the same names, other images
+    data = other / "sensors" / "records_data"
+    with h5py.File(h5, "r") as f:
+        changed = sorted(n for n, why in features.list_images(f).items()
+                         if why is None and n.split("/")[0] in ("FL", "SL"))
+    assert len(changed) >= 8
+    for n in changed:
+        Image.open(data / n).transpose(Image.Transpose.FLIP_LEFT_RIGHT).save(data / n)
+    before = {n: features.read_features(h5, n)["keypoints"] for n in changed}
     features.extract_traverse(other, h5, progress=False)
     with h5py.File(h5, "r") as f:
-        for n in names & set(features.list_images(f)):
-            src = f[n].attrs["source"]
-            path = other / "sensors" / "records_data" / n
-            if path.exists():
-                assert src == features.image_source(path), n
+        for n in changed:
+            assert f[n].attrs["source"] == features.image_source(data / n), n
+            assert not np.array_equal(f[n]["keypoints"][()], before[n]), n
 
 
 def test_maps_of_another_mapping_traverse_are_rebuilt_not_reused(rig, tmp_path):
