@@ -57,7 +57,8 @@ CASES = {
     "unknown estimator": ('[localize.gpnp]\nestimator = "opencv"',
                           "localize.gpnp.estimator: must be one of pycolmap, poselib, got 'opencv'"),
     "unknown prior": ('[localize]\nprior = "wifi"',
-                      "localize.prior: must be one of auto, gnss, pose, got 'wifi'"),
+                      "localize.prior: must be one of auto, gnss, gnss+retrieval, global_features, "
+                      "retrieval, pairs, oracle, got 'wifi'"),
     "data source": ('[data]\nsource = "ftp"', "data.source: must be one of synth, kapture, got 'ftp'"),
     "data size": ("[data]\nsize = [640]", "data.size: must be [width, height], got [640]"),
 }

@@ -195,11 +195,18 @@ MALFORMED = {
                     "camera 'FL': width and height must be positive integers, got 640.5, 480"),
     "camera model": ("sensors.txt", 0, "FL, FL, camera, FISHEYE_X, 640, 480, 5, 5, 3, 2",
                      "camera FL: unsupported camera model 'FISHEYE_X' (supported: SIMPLE_PINHOLE, "
-                     "PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FULL_OPENCV)"),
+                     "PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FULL_OPENCV, FOV, "
+                     "SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE, THIN_PRISM_FISHEYE)"),
     "parameter count": ("sensors.txt", 0, "FL, FL, camera, PINHOLE, 640, 480, 5, 5, 3",
                         "camera FL: model PINHOLE takes 4 parameters, got 3 (supported: "
                         "SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, "
-                        "FULL_OPENCV)"),
+                        "FULL_OPENCV, FOV, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE, "
+                        "THIN_PRISM_FISHEYE)"),
+    "model kapture lacks": ("sensors.txt", 0, "FL, FL, camera, EUCM, 640, 480, 5, 5, 3, 2, 0.5, 1",
+                            "camera 'FL': kapture cannot store COLMAP's camera model EUCM "
+                            "(supported: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, "
+                            "OPENCV_FISHEYE, FULL_OPENCV, FOV, SIMPLE_RADIAL_FISHEYE, "
+                            "RADIAL_FISHEYE, THIN_PRISM_FISHEYE)"),
     "duplicate sensor": ("sensors.txt", 1, "FL, FL, camera, PINHOLE, 64, 48, 5, 5, 3, 2",
                          "duplicate sensor id 'FL' (first on line 3)"),
     "gnss unknown sensor": ("records_gnss.txt", 0, "100, gps, 0.5, 1.0, 0.0, 100, 0.0",

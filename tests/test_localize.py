@@ -13,7 +13,7 @@ import pytest
 from kapture_fixtures import case, count_localized_frames
 from placecam import localize
 from placecam.data.kapture_io import read_traverse
-from placecam.data.results import GPNP, RESULT_COLUMNS, validate_results
+from placecam.data.results import GPNP, OPTIONAL_COLUMNS, RESULT_COLUMNS, validate_results
 from placecam.errors import InputError, StageError
 from placecam.utils.geometry import pose_errors
 
@@ -46,7 +46,8 @@ def rig_results(rig, tmp_path_factory):
 
 def test_rig_query_localizes_every_camera_to_centimetres(rig_results):
     df, _ = rig_results
-    assert list(df.columns) == RESULT_COLUMNS + ["error", "frame"]
+    assert list(df.columns) == RESULT_COLUMNS + OPTIONAL_COLUMNS
+    assert set(df["prior"]) == {"gnss"}
     validate_results(df)
     ok = df[df["success"]]
     for cam in ["FL", "FR", "SL", "SR", GPNP]:
@@ -207,7 +208,8 @@ def test_per_camera_trajectories_without_rig_measure_camera_poses(percam, tmp_pa
     assert df["success"].all() and df["t_err_m"].median() < 0.05
 
 
-def test_without_gnss_the_ground_truth_positions_are_the_prior(percam, tmp_path, caplog):
+def test_without_gnss_the_prior_is_retrieval_and_the_oracle_only_on_request(percam, tmp_path,
+                                                                             caplog):
     q2 = tmp_path / "q"
     shutil.copytree(percam["query"], q2)
     (q2 / "sensors" / "records_gnss.txt").unlink()
@@ -215,11 +217,15 @@ def test_without_gnss_the_ground_truth_positions_are_the_prior(percam, tmp_path,
              if "gnss" not in ln]
     (q2 / "sensors" / "sensors.txt").write_text("\n".join(lines) + "\n")
     df = pd.read_parquet(_run(percam, tmp_path / "g.parquet", query=q2))
-    assert "oracle prior" in caplog.text
+    assert set(df["prior"]) == {"retrieval"} and "oracle prior" not in caplog.text
+    assert df["success"].mean() >= 0.75 and df["t_err_m"].median() < 0.05
+    df = pd.read_parquet(_run(percam, tmp_path / "o.parquet", query=q2,
+                              conf={"prior": "oracle"}))
+    assert set(df["prior"]) == {"oracle"} and "oracle prior" in caplog.text
     assert df["success"].all()
     (q2 / "sensors" / "trajectories.txt").unlink()
-    with pytest.raises(InputError, match="no prior"):
-        _run(percam, tmp_path / "h.parquet", query=q2)
+    with pytest.raises(InputError, match="prior 'oracle' but the query has no poses"):
+        _run(percam, tmp_path / "h.parquet", query=q2, conf={"prior": "oracle"})
     with pytest.raises(InputError, match="no GNSS"):
         _run(percam, tmp_path / "i.parquet", query=q2, conf={"prior": "gnss"})
 

@@ -113,16 +113,25 @@ class ExperimentResult:
 def synth(*, out: str | Path, scenario: str = "demo", seed: int = 0, length_m: float | None = None,
           size: tuple[int, int] | None = None, traverses: list[str] | None = None,
           gnss_sigma_m: float = 2.0, workers: int | None = None,
-          progress: bool = True) -> SynthResult:
-    """Render the synthetic world: one kapture dataset per traverse under ``out``."""
+          progress: bool = True, executor: str | None = None,
+          scheduler: str | None = None) -> SynthResult:
+    """Render the synthetic world: one kapture dataset per traverse under ``out``.
+
+    ``executor``/``scheduler`` (every stage function): "local" (a process pool of
+    ``workers``) or "dask" (the scheduler at ``scheduler``, or a LocalCluster of ``workers``);
+    see docs/scaling.md."""
     from .synth import SCENARIOS, generate
+    from .utils.executor import executor_spec
+
+    executor_spec(executor, scheduler, workers or 1)
+    dist = {} if executor in (None, "local") else {"executor": executor, "scheduler": scheduler}
 
     if scenario not in SCENARIOS:
         raise InputError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
                          "scenario")
     trav = generate(out, scenario=scenario, seed=seed, length_m=length_m, size=size,
                     traverses=traverses, progress=progress, gnss_sigma_m=gnss_sigma_m,
-                    workers=workers)
+                    workers=workers, **dist)
     out = Path(out)
     paths = {**trav, "scene": out / "scene.json", "logs": out / "logs.csv"}
     return SynthResult(paths={k: Path(v) for k, v in paths.items()},
@@ -133,7 +142,8 @@ def extract_features(*, traverse: str | Path, out: str | Path, conf: dict | None
                      workers: int = 1, cameras: list[str] | None = None,
                      import_kapture: bool = False, keypoints_type: str | None = None,
                      descriptors_type: str | None = None,
-                     progress: bool = True) -> FeaturesResult:
+                     progress: bool = True, executor: str | None = None,
+                     scheduler: str | None = None) -> FeaturesResult:
     """Local features of every image of a kapture traverse into an HDF5 file (resumable).
 
     ``import_kapture``: import the dataset's own kapture local features instead of extracting.
@@ -146,7 +156,8 @@ def extract_features(*, traverse: str | Path, out: str | Path, conf: dict | None
         path = features.import_kapture_features(traverse, out, keypoints_type, descriptors_type)
     else:
         path = features.extract_traverse(traverse, out, conf=conf, workers=workers,
-                                         cameras=cameras, progress=progress)
+                                         cameras=cameras, progress=progress,
+                                         executor=executor, scheduler=scheduler)
     with h5py.File(path, "r") as f:
         listed = features.list_images(f)
     failed = sum(1 for e in listed.values() if e is not None)
@@ -155,11 +166,14 @@ def extract_features(*, traverse: str | Path, out: str | Path, conf: dict | None
 
 def build_maps(*, mapping: str | Path, features: str | Path, out: str | Path,
                conf: dict | None = None, joint: bool = False,
-               cameras: list[str] | None = None) -> MapsResult:
-    """Triangulate maps from the known poses of a mapping traverse (COLMAP models)."""
+               cameras: list[str] | None = None, workers: int = 1,
+               executor: str | None = None, scheduler: str | None = None) -> MapsResult:
+    """Triangulate maps from the known poses of a mapping traverse (COLMAP models), one task
+    per camera (``workers``, ``executor``, ``scheduler``)."""
     from .mapping import build_maps as build
 
-    stats = build(mapping, features, out, conf=conf, joint=joint, cameras=cameras)
+    stats = build(mapping, features, out, conf=conf, joint=joint, cameras=cameras,
+                  workers=workers, executor=executor, scheduler=scheduler)
     out = Path(out)
     paths = {"stats": out / "stats.json", **{name: out / name for name in stats["maps"]}}
     return MapsResult(paths, out, stats)
@@ -171,7 +185,8 @@ def localize(*, maps_dir: str | Path, query: str | Path, out: str | Path,
              selection: str | Path | None = None, workers: int = 1, gpnp: bool = True,
              error_frame: str = "rig", cameras: list[str] | None = None,
              timestamps: list[int] | None = None, write_kapture: bool = True,
-             progress: bool = True) -> LocalizeResult:
+             progress: bool = True, executor: str | None = None,
+             scheduler: str | None = None) -> LocalizeResult:
     """Localize a query traverse against the maps: PnP per image, generalized PnP per frame.
 
     ``mapping`` and ``mapping_features`` default to those the maps were built from (their
@@ -189,28 +204,87 @@ def localize(*, maps_dir: str | Path, query: str | Path, out: str | Path,
                            mapping_features=mapping_features, query_features=query_features,
                            conf=conf, selection=selection, workers=workers, gpnp=gpnp,
                            error_frame=error_frame, cameras=cameras, timestamps=timestamps,
-                           write_kapture=write_kapture, progress=progress)
+                           write_kapture=write_kapture, progress=progress,
+                           executor=executor, scheduler=scheduler)
     paths = {"results": out}
     if write_kapture:
         paths["kapture"] = out.parent / f"{out.stem}_kapture"
     return LocalizeResult(paths, out, df)
 
 
+def import_features(*, source: str | Path, kind: str, out: str | Path,
+                    traverse: str | Path | None = None, type_name: str | None = None,
+                    keypoints_type: str | None = None, strip_prefix: str = "",
+                    add_prefix: str = "", pixel_offset: float | None = None,
+                    skip_other_images: bool = False) -> FeaturesResult:
+    """Another tool's local features as placecam's features file: ``kind`` "kapture"
+    (``source`` a kapture folder with reconstruction/keypoints and descriptors of any declared
+    type) or "hloc" (``source`` its features HDF5; ``traverse`` the kapture dataset of the
+    images, ``strip_prefix``/``add_prefix`` map hloc's names to its). ``pixel_offset``
+    defaults to 0 (kapture, as kapture-localization) or 0.5 (hloc's convention to COLMAP's)."""
+    from .importers import local_features as lf
+
+    if kind == "hloc":
+        if traverse is None:
+            raise InputError("give the kapture traverse whose images these are", "traverse")
+        path = lf.import_hloc_features(source, out, dataset=traverse, type_name=type_name,
+                                       strip_prefix=strip_prefix, add_prefix=add_prefix,
+                                       pixel_offset=0.5 if pixel_offset is None else pixel_offset)
+    elif kind == "kapture":
+        path = lf.import_kapture_features(source, out, keypoints_type, type_name,
+                                          0.0 if pixel_offset is None else pixel_offset,
+                                          dataset=traverse, skip_other_images=skip_other_images)
+    else:
+        raise InputError(f"must be 'hloc' or 'kapture', got {kind!r}", "kind")
+    import h5py
+
+    from .features import list_images
+
+    with h5py.File(path, "r") as f:
+        listed = list_images(f)
+    return FeaturesResult({"features": Path(path)}, Path(path), len(listed),
+                          sum(e is not None for e in listed.values()))
+
+
+def import_results(*, source: str | Path, query: str | Path, out: str | Path, kind: str,
+                   logs: str | Path | None = "auto", prior: str = "unknown",
+                   error_frame: str = "rig", cameras: list[str] | None = None) -> LocalizeResult:
+    """Another localizer's poses as a results table (errors against ``query``'s ground truth):
+    ``kind`` "hloc" (``source`` its poses file; ``logs`` its logs pickle, "auto":
+    ``<poses>_logs.pkl`` when present) or "kapture" (kapture-localization's output folder)."""
+    from .importers import results as imp
+
+    if kind == "hloc":
+        df = imp.import_hloc_results(source, query, out, logs=logs, prior=prior,
+                                     error_frame=error_frame, cameras=cameras)
+    elif kind == "kapture":
+        df = imp.import_kapture_results(source, query, out, prior=prior,
+                                        error_frame=error_frame, cameras=cameras)
+    else:
+        raise InputError(f"must be 'hloc' or 'kapture', got {kind!r}", "kind")
+    return LocalizeResult({"results": Path(out)}, Path(out), df)
+
+
 def select(*, results: str | Path, frames: str | Path, out: str | Path,
            logs: str | Path | None = None, conf: SelectionConfig | None = None,
-           cameras: list[str] | None = None) -> SelectResult:
-    """Training results + training frames -> ``selection.parquet`` and ``selection.json``."""
+           cameras: list[str] | None = None, time_tolerance_us: int = 0) -> SelectResult:
+    """Training results + training frames -> ``selection.parquet`` and ``selection.json``.
+
+    ``time_tolerance_us``: a kapture ``frames`` folder's images grouped into frames as the
+    localization grouped them (its ``localize.time_tolerance_us``)."""
     from .selection.table import learn_selection
 
-    sel, (pq, js) = learn_selection(results, frames, out, logs=logs, conf=conf, cameras=cameras)
+    sel, (pq, js) = learn_selection(results, frames, out, logs=logs, conf=conf, cameras=cameras,
+                                    time_tolerance_us=time_tolerance_us)
     return SelectResult({"parquet": pq, "json": js}, sel)
 
 
 def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, out: str | Path,
-             conf: EvalConfig | None = None,
-             policies: list[str] | None = None) -> EvaluateResult:
+             conf: EvalConfig | None = None, policies: list[str] | None = None,
+             time_tolerance_us: int = 0) -> EvaluateResult:
     """Query results + selection -> evaluation tables in ``out`` (``policies`` overrides
-    ``conf.policies``; every other option, seeds included, is the caller's ``conf``)."""
+    ``conf.policies``; every other option, seeds included, is the caller's ``conf``).
+    ``time_tolerance_us``: as :func:`select`, the localization's grouping of the images."""
     from .data.frames import read_frames
     from .data.results import read_results
     from .evaluate import evaluate as run_evaluation
@@ -221,9 +295,15 @@ def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, 
         conf = replace(conf, policies=list(policies))
     sel = load_selection(selection)
     res = read_results(results, require_errors=True, cameras=sel.cameras)
-    ev = run_evaluation(res, read_frames(frames), sel, conf, source=str(results),
-                        frames_source=str(frames))
-    return EvaluateResult(ev.save(out), ev)
+    ev = run_evaluation(res, read_frames(frames, time_tolerance_us), sel, conf,
+                        source=str(results), frames_source=str(frames))
+    paths = ev.save(out)
+    from .localization.priors import write_retrieval_recall
+
+    rec = write_retrieval_recall(Path(results), Path(out))
+    if rec is not None:
+        paths["retrieval"] = rec
+    return EvaluateResult(paths, ev)
 
 
 def report(*, exp_dir: str | Path, conf: ExperimentConfig | None = None,
@@ -237,12 +317,17 @@ def report(*, exp_dir: str | Path, conf: ExperimentConfig | None = None,
 
 
 def run_experiment(*, conf: ExperimentConfig, out: str | Path, echo=print,
-                   dry_run: bool = False) -> ExperimentResult:
+                   dry_run: bool = False, executor: str | None = None,
+                   scheduler: str | None = None) -> ExperimentResult:
     """Every stage of an experiment in one resumable folder: data to report.
 
-    ``dry_run``: print which stages would run and why (``echo``), and run none."""
+    ``dry_run``: print which stages would run and why (``echo``), and run none.
+    ``executor``, ``scheduler``: override the configuration's (checked as it checks them)."""
     from .experiment import run_experiment as run
 
+    if executor is not None or scheduler is not None:
+        conf = replace(conf, executor=executor or conf.executor,
+                       scheduler=scheduler if scheduler is not None else conf.scheduler)
     out = Path(out)
     path = run(conf, out, echo=echo, dry_run=dry_run)
     return ExperimentResult({"report": path, "run": out / "run.json"}, out, path)

@@ -53,6 +53,8 @@ class ExperimentConfig:
     name: str = "placecam experiment"
     seed: int = 0
     workers: int = 2
+    executor: str = "local"  # "local" (a process pool of ``workers``) or "dask"
+    scheduler: str | None = None  # dask: "tcp://host:8786"; None: a LocalCluster of ``workers``
     error_frame: str = "rig"  # errors of the vehicle (rig) pose, or of each camera's own
     ablation: bool = True
     data: DataConfig = field(default_factory=DataConfig)
@@ -65,6 +67,9 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         self.workers = positive(self.workers, "workers", integer=True)
         self.seed = positive(self.seed, "seed", integer=True, allow_zero=True)
+        from .utils.executor import executor_spec
+
+        executor_spec(self.executor, self.scheduler, self.workers)
         boolean(self.ablation, "ablation")
         one_of(self.error_frame, ("rig", "camera"), "error_frame")
         for k in ("features", "mapping", "localize"):
@@ -118,9 +123,9 @@ def _check_stage_options(conf: ExperimentConfig) -> None:
     """The free-form stage tables, merged over their defaults now: a typo fails before work."""
     from . import features, localize, mapping
     from .localization.pnp import ESTIMATORS
-    from .localization.priors import PRIOR_MODES
+    from .localization.priors import DEPRECATED_MODES, PRIOR_MODES
     from .utils.conf import merge_conf
-    from .utils.validate import one_of
+    from .utils.validate import one_of, positive
 
     feats = features.resolve_conf(conf.features or None)  # the extractor, its extra
     mp = merge_conf(mapping.default_conf, conf.mapping, "mapping")
@@ -129,7 +134,8 @@ def _check_stage_options(conf: ExperimentConfig) -> None:
 
     check_matcher(mp["matcher"], feats["extractor"], "mapping.matcher")
     check_matcher(loc["matcher"], feats["extractor"], "localize.matcher")
-    one_of(loc["prior"], PRIOR_MODES, "localize.prior")
+    one_of(DEPRECATED_MODES.get(loc["prior"], loc["prior"]), PRIOR_MODES, "localize.prior")
+    positive(loc["time_tolerance_us"], "localize.time_tolerance_us", integer=True, allow_zero=True)
     for k in ("pnp", "gpnp"):
         one_of(loc[k]["estimator"], ESTIMATORS, f"localize.{k}.estimator")
 

@@ -4,6 +4,12 @@ An image is recalled at (t, r) when t_err <= t and r_err <= r (inclusive, as
 kapture-localization's ``kapture_evaluate.py``); a missing or failed estimate never is.
 A slice fails at a tolerance when its recall is below that tolerance's failure threshold
 (the paper: 30 % at 0.25 m, 50 % at 0.5 m, 70 % at 5 m).
+
+A policy that is not applicable to the results (:func:`placecam.selection.policies.not_applicable`:
+a query-time policy whose statistic the results lack, ``gpnp`` without gpnp rows) is never
+scored: its recall and compute are NaN ("n/a" in the rendered tables) with the reason in
+``Evaluation.notes``, and it has no per-frame, slice or failure rows. The summary says which
+coarse prior served each traverse (the results' ``prior`` column; "unknown" without it).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from .selection.policies import (
     PolicyConfig,
     QueryContext,
     build_context,
+    not_applicable,
     run_policies,
 )
 from .selection.table import Selection
@@ -96,6 +103,8 @@ class Evaluation:
     failures: pd.DataFrame
     compute: pd.DataFrame
     conf: EvalConfig
+    notes: dict[str, str] = field(default_factory=dict)  # policy -> why it is not applicable
+    priors: pd.DataFrame = field(default_factory=lambda: served_priors(pd.DataFrame()))
 
     def save(self, out_dir: str | Path) -> dict[str, Path]:
         """Write summary.{md,csv,tex}, slices.csv, failures.csv, compute.csv, per_frame.parquet."""
@@ -255,8 +264,12 @@ def evaluate(
     on_route = _on_route(selection, s, d, slice_id, frames_source or source)
     pconf = conf.policy_config()
     ctx = build_context(results, frames, selection, pconf, source)
-    names = conf.policies or [n for n in POLICY_NAMES if n != "gpnp" or ctx.has_gpnp.any()]
+    names = conf.policies or list(POLICY_NAMES)
+    notes = not_applicable(ctx, names)
     choices = run_policies(ctx, names)
+    if not choices:
+        raise InputError("no policy is applicable to these results: " + "; ".join(
+            f"{n}: {why}" for n, why in notes.items()), "evaluate.policies")
     seg = selection.segmentation.slices.set_index("slice_id")
     labels = [threshold_label(t, r) for t, r in conf.thresholds]
 
@@ -264,13 +277,50 @@ def evaluate(
     pf = per_frame[per_frame["on_route"]]
     summary = _summary_table(pf, selection, names, labels)
     sl = _slice_table(pf, seg, conf, len(labels))
-    failures = _failure_table(sl, names, conf)
+    failures = _failure_table(sl, list(choices), conf)
+    comp = _compute_table(pf, names, notes, ctx.known.get("runtime_s", True))
+    return Evaluation(per_frame, summary, sl, failures, comp, conf, notes, served_priors(results))
+
+
+def _compute_table(pf: pd.DataFrame, names: list[str], notes: dict[str, str],
+                   runtime_known: bool) -> pd.DataFrame:
+    """Cameras localized and seconds per frame of each policy; NaN where not applicable (and
+    seconds NaN where the results have no runtime), the reason in ``note``."""
     comp = pf.groupby("policy", sort=False).agg(
         cameras_per_frame=("n_localized", "mean"), seconds_per_frame=("seconds", "mean"),
         frames=("timestamp", "size"),
     ).reindex(names).reset_index()
     comp["name"] = comp["policy"].map(POLICY_NAMES)
-    return Evaluation(per_frame, summary, sl, failures, comp, conf)
+    comp["note"] = [notes.get(p, "") for p in comp["policy"]]
+    if not runtime_known:
+        comp["seconds_per_frame"] = np.nan
+        comp.loc[comp["note"] == "", "note"] = "the results have no runtime_s"
+    return comp
+
+
+def served_priors(results: pd.DataFrame) -> pd.DataFrame:
+    """Which coarse prior served each traverse: rows of (traverse, prior, rows) from the
+    results' ``prior`` column; "unknown" where the column is absent or a value is empty."""
+    n = len(results)
+    trav = results["traverse"].astype(str) if "traverse" in results.columns else pd.Series([""] * n)
+    prior = results["prior"] if "prior" in results.columns else pd.Series([None] * n, dtype=object)
+    prior = prior.astype(object)
+    empty = prior.isna().to_numpy() | (prior.astype(str).str.strip() == "").to_numpy()
+    prior = np.where(empty, "unknown", prior.astype(str).to_numpy())
+    df = pd.DataFrame({"traverse": trav.to_numpy(), "prior": prior})
+    return df.groupby(["traverse", "prior"]).size().rename("rows").reset_index()
+
+
+def prior_text(priors: pd.DataFrame) -> str:
+    """The served priors in words: ``gnss``, ``gnss (95 rows), oracle (5 rows)``, and
+    ``<traverse>: ...; ...`` for several traverses ("unknown" for none)."""
+    many = priors["traverse"].nunique() > 1
+    parts = []
+    for trav, g in priors.groupby("traverse", sort=False):
+        text = (g["prior"].iloc[0] if len(g) == 1 else
+                ", ".join(f"{r.prior} ({r.rows} rows)" for r in g.itertuples()))
+        parts.append(f"{trav}: {text}" if many else text)
+    return "; ".join(parts) or "unknown"
 
 
 def camera_recall(ev: Evaluation, results: pd.DataFrame, threshold: int = 0) -> pd.DataFrame:
@@ -297,22 +347,35 @@ def summary_long(ev: Evaluation) -> pd.DataFrame:
     s = ev.summary.stack(level=[0, 1], future_stack=True).rename("recall_percent").reset_index()
     s.columns = ["policy", "log", "threshold", "recall_percent"]
     s.insert(1, "name", s["policy"].map(POLICY_NAMES))
+    s["prior"] = prior_text(ev.priors)
+    s["note"] = [ev.notes.get(p, "") for p in s["policy"]]
     return s
 
 
-def _fmt(v: float) -> str:
+def _fmt(v: float, na: bool = False) -> str:
+    if na:
+        return "n/a"
     return "-" if not np.isfinite(v) else f"{v:.1f}"
 
 
+def _notes_lines(ev: Evaluation) -> list[str]:
+    """The coarse prior that served, and why each not-applicable policy is not scored."""
+    lines = [f"Coarse prior: {prior_text(ev.priors)}."]
+    lines += [f"n/a: {POLICY_NAMES.get(p, p)}: {why}." for p, why in ev.notes.items()]
+    return lines
+
+
 def summary_markdown(ev: Evaluation) -> str:
-    """Table I layout: rows policies, columns log x threshold (recall %)."""
+    """Table I layout: rows policies, columns log x threshold (recall %); then the prior
+    that served and the not-applicable policies ("n/a") with their reasons."""
     cols = list(ev.summary.columns)
     head = "| Method | " + " | ".join(f"{lg} {th}" for lg, th in cols) + " |"
     sep = "|---|" + "---:|" * len(cols)
     lines = [head, sep]
     for pol, row in ev.summary.iterrows():
-        lines.append(f"| {POLICY_NAMES.get(pol, pol)} | " + " | ".join(_fmt(v) for v in row) + " |")
-    return "\n".join(lines) + "\n"
+        na = pol in ev.notes
+        lines.append(f"| {POLICY_NAMES.get(pol, pol)} | " + " | ".join(_fmt(v, na) for v in row) + " |")
+    return "\n".join([*lines, "", *_notes_lines(ev)]) + "\n"
 
 
 def summary_latex(ev: Evaluation) -> str:
@@ -329,12 +392,12 @@ def summary_latex(ev: Evaluation) -> str:
     for pol, row in ev.summary.iterrows():
         cells = []
         for col, v in row.items():
-            s = _fmt(v)
+            s = _fmt(v, pol in ev.notes)
             if not pol.startswith("oracle") and np.isfinite(v) and np.isclose(v, best[col]):
                 s = f"\\textbf{{{s}}}"
             cells.append(s)
         out.append(f"{POLICY_NAMES.get(pol, pol)} & " + " & ".join(cells) + " \\\\")
-    out += ["\\bottomrule", "\\end{tabular}"]
+    out += ["\\bottomrule", "\\end{tabular}", *(f"% {line}" for line in _notes_lines(ev))]
     return "\n".join(out) + "\n"
 
 
@@ -344,7 +407,14 @@ def failures_markdown(ev: Evaluation) -> str:
     tols = list(dict.fromkeys(zip(f["tolerance_m"], f["failure_recall"])))
     head = "| Method | " + " | ".join(f"{t:g} m (recall < {100 * r:.0f} %)" for t, r in tols) + " |"
     lines = [head, "|---|" + "---:|" * len(tols)]
-    for pol, g in f.groupby("policy", sort=False):
-        cells = [f"{r.failed_slices}/{r.total_slices} ({r.km_failed:.1f} km)" for r in g.itertuples()]
+    groups = dict(list(f.groupby("policy", sort=False)))
+    for pol in dict.fromkeys([*ev.summary.index, *groups]):
+        if pol in groups:
+            cells = [f"{r.failed_slices}/{r.total_slices} ({r.km_failed:.1f} km)"
+                     for r in groups[pol].itertuples()]
+        elif pol in ev.notes:  # not applicable: never scored
+            cells = ["n/a"] * len(tols)
+        else:
+            continue
         lines.append(f"| {POLICY_NAMES.get(pol, pol)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

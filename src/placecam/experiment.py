@@ -223,7 +223,13 @@ class _Experiment:
     def frames(self, t: str):
         from .data.frames import frames_from_traverse
 
-        return self.once(("frames", t), lambda: frames_from_traverse(self.traverse(t)))
+        return self.once(("frames", t), lambda: frames_from_traverse(
+            self.traverse(t), time_tolerance_us=self.time_tolerance_us))
+
+    @property
+    def time_tolerance_us(self) -> int:
+        """The localization's grouping of unsynchronized images into frames."""
+        return int(self.conf.localize.get("time_tolerance_us", 0))
 
     def results_table(self, t: str):
         from .data.results import read_results
@@ -270,11 +276,12 @@ def _feature_and_map_stages(x: _Experiment) -> None:
         x.run.stage(f"features_{t}", conf.features, ["data"], [x.feats[t]],
                     lambda d=d, t=t: features.extract_traverse(
                         d, x.feats[t], conf=conf.features or None, workers=conf.workers,
-                        replace=True),
+                        replace=True, executor=conf.executor, scheduler=conf.scheduler),
                     inputs={t: d})
     x.run.stage("maps", conf.mapping, ["features_mapping"], [x.maps / "stats.json"],
                 lambda: mapping.build_maps(x.dirs["mapping"], x.feats["mapping"], x.maps,
-                                           conf=conf.mapping or None),
+                                           conf=conf.mapping or None, workers=conf.workers,
+                                           executor=conf.executor, scheduler=conf.scheduler),
                 inputs={"mapping": x.dirs["mapping"]})
 
 
@@ -289,7 +296,8 @@ def _localize_stages(x: _Experiment) -> None:
                         maps_dir=x.maps, mapping_dir=x.dirs["mapping"], query_dir=x.dirs[t],
                         query_features=x.feats[t], mapping_features=x.feats["mapping"],
                         out=x.results[t], conf=conf.localize or None, workers=conf.workers,
-                        gpnp=t != "training", error_frame=conf.error_frame),
+                        gpnp=t != "training", error_frame=conf.error_frame,
+                        executor=conf.executor, scheduler=conf.scheduler),
                     inputs={t: x.dirs[t]})
 
 
@@ -300,13 +308,22 @@ def _select_and_evaluate_stages(x: _Experiment) -> None:
     x.run.stage("select", conf.selection, ["localize_training"],
                 [x.selection_json, x.exp / "selection.parquet"],
                 lambda: learn_selection(x.results["training"], x.dirs["training"], x.exp,
-                                        logs=x.logs, conf=conf.selection),
+                                        logs=x.logs, conf=conf.selection,
+                                        time_tolerance_us=x.time_tolerance_us),
                 inputs={"training": x.dirs["training"], "logs": x.logs})
     for t in x.queries:
         x.run.stage(f"evaluate_{t}", conf.evaluate, ["select", f"localize_{t}"],
                     [x.exp / "eval" / t / "summary.csv"],
-                    lambda t=t: x.evaluation(t).save(x.exp / "eval" / t),
+                    lambda t=t: _save_evaluation(x, t),
                     inputs={t: x.dirs[t]})
+
+
+def _save_evaluation(x: _Experiment, t: str) -> None:
+    """The evaluation tables of traverse ``t`` and the recall@k of its coarse prior."""
+    from .localization.priors import write_retrieval_recall
+
+    x.evaluation(t).save(x.exp / "eval" / t)
+    write_retrieval_recall(x.results[t], x.exp / "eval" / t)
 
 
 def _ablation_stage(x: _Experiment) -> Path:

@@ -3,8 +3,9 @@
 Extractors (``features.extractor``): ``sift`` (default: pycolmap SIFT on CPU, one thread per
 extractor; parallelize across images), and the learned ``xfeat``, ``aliked`` and ``disk``
 (:mod:`placecam.learned`, the optional extra ``placecam[learned]``, CPU or GPU). Precomputed
-kapture local features (e.g. R2D2 keypoints + descriptors) can be imported instead with
-:func:`import_kapture_features`, after which the rest of the pipeline runs unchanged.
+Other tools' local features (kapture's of any declared type, e.g. R2D2; hloc's HDF5 files)
+are imported instead with :mod:`placecam.importers.local_features`, after which the rest of
+the pipeline runs unchanged.
 
 HDF5 layout, one group per image name (the kapture record name, e.g. ``FL/000012.png``)::
 
@@ -36,12 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, StageError
+from .importers.local_features import import_kapture_features  # noqa: F401 (moved there)
 from .learned import aliked as learned_aliked
 from .learned import disk as learned_disk
 from .learned import xfeat as learned_xfeat
 from .utils.conf import merge_conf
+from .utils.executor import Task, chunks, executor_spec, open_executor
 from .utils.fileio import os_reason
-from .utils.parallel import one_blas_thread, process_pool
+from .utils.parallel import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -210,6 +213,20 @@ def image_source(path: str | Path) -> str:
     except OSError as exc:
         return f"unreadable: {exc.strerror}"
     return f"{st.st_size}:{st.st_mtime_ns}"
+
+
+IMAGES_PER_TASK = 8  # images per task (as the pool's map chunks were)
+
+
+def _extract_chunk(_state, jobs: list[tuple]) -> list[tuple[str, dict | None, str | None, str]]:
+    """Features (or the failure) of each image of a chunk, read by path."""
+    quiet_colmap()
+    return [_extract_job(j) for j in jobs]
+
+
+def _tasks(todo: list[tuple], size: int) -> list[Task]:
+    return [Task(name=", ".join(j[0] for j in c), fn=_extract_chunk, args=(c,), path=c[0][1],
+                 size=len(c)) for c in chunks(todo, size)]
 
 
 def _extract_job(args) -> tuple[str, dict | None, str | None, str]:
@@ -391,119 +408,47 @@ def extract_traverse(
     cameras: Iterable[str] | None = None,
     progress: bool = True,
     replace: bool = False,
+    *,
+    executor: str | None = None,
+    scheduler: str | None = None,
 ) -> Path:
     """Extract features of every image of a kapture traverse into ``out_h5``.
 
     Images already in the file (features or a recorded failure) whose file is unchanged are
     skipped, so a killed run resumes; the file is flushed after every image and only this
     process writes it. ``workers`` > 1 uses a process pool, started before the file is opened
-    (no worker holds it). A file of another configuration is an error, or, with ``replace``
+    (no worker holds it); ``executor="dask"`` runs chunks of ``IMAGES_PER_TASK`` images on
+    Dask (``scheduler``, or a LocalCluster of ``workers``; :mod:`placecam.utils.executor`),
+    the workers reading the images by path and this process writing the file. A file of another configuration is an error, or, with ``replace``
     (the experiment runner), started over. Returns ``out_h5``.
     """
     from tqdm import tqdm
 
+    spec = executor_spec(executor, scheduler, workers)
     conf = resolve_conf(conf)
     jobs = _jobs(traverse_dir, conf, cameras)
     out_h5 = Path(out_h5)
-    pool = process_pool(workers, quiet_colmap) if workers > 1 and len(jobs) > 1 else None
     n_fail = 0
-    try:
-        with _open_features(out_h5, file_conf(conf), replace) as f:
+    pooled = spec.kind == "dask" or (workers > 1 and len(jobs) > 1)
+    size = IMAGES_PER_TASK if pooled else 1  # in this process: stored image by image
+    try:  # the workers start before the file is opened: none holds it
+        with (open_executor(spec, None, len(jobs)) as ex,
+              _open_features(out_h5, file_conf(conf), replace) as f):
             todo = _stale(f, jobs)
             log.info("%s: %d images, %d to extract", traverse_dir, len(jobs), len(todo))
-            results = (pool.map(_extract_job, todo, chunksize=8) if pool and len(todo) > 1
-                       else map(_extract_job, todo))
             with tqdm(total=len(todo), desc="features", unit="img", disable=not progress) as bar:
-                for name, feats, err, source in results:
-                    if err is not None:
-                        n_fail += 1
-                        log.warning("%s: %s", name, err)
-                    _check_space(out_h5, feats)
-                    write_features(f, name, feats, err, source)
+                for _, res in ex.completed(_tasks(todo, size)):
+                    for name, feats, err, source in res:
+                        if err is not None:
+                            n_fail += 1
+                            log.warning("%s: %s", name, err)
+                        _check_space(out_h5, feats)
+                        write_features(f, name, feats, err, source)
                     f.flush()
-                    bar.update(1)
+                    bar.update(len(res))
     except OSError as exc:
         raise InputError(os_reason(exc), out_h5) from exc
-    finally:
-        if pool is not None:  # close and join, never terminate: glog would dump stacks
-            pool.shutdown(wait=True, cancel_futures=True)
     if n_fail:
         log.warning("%s: %d images failed (reasons stored in %s)", traverse_dir, n_fail, out_h5)
     return out_h5
 
-
-def import_kapture_features(
-    kapture_dir: str | Path,
-    out_h5: str | Path,
-    keypoints_type: str | None = None,
-    descriptors_type: str | None = None,
-    pixel_offset: float = 0.0,
-) -> Path:
-    """Import precomputed kapture local features (``reconstruction/keypoints/<type>``,
-    ``reconstruction/descriptors/<type>``) into placecam's HDF5 layout.
-
-    kapture keypoints are stored as-is (x, y[, ...]) plus ``pixel_offset`` (0.0 by default, as
-    kapture-localization passes them to COLMAP; use 0.5 for features whose first pixel centre
-    is at (0, 0) to get COLMAP's convention exactly). Descriptors keep their dtype. Images
-    without features are recorded as failures. Returns ``out_h5``.
-    """
-    import h5py
-    import kapture
-    from kapture.io.csv import kapture_from_dir
-    from kapture.io.features import (
-        get_descriptors_fullpath,
-        get_keypoints_fullpath,
-        image_descriptors_from_file,
-        image_keypoints_from_file,
-    )
-
-    kapture_dir = Path(kapture_dir)
-    try:
-        kd = kapture_from_dir(str(kapture_dir), skip_list=[kapture.Points3d, kapture.Observations,
-                                                           kapture.Matches, kapture.GlobalFeatures])
-    except Exception as exc:
-        raise InputError(f"kapture could not read the dataset: {exc}", kapture_dir) from exc
-    if not kd.keypoints or not kd.descriptors:
-        raise InputError("the dataset has no local features (reconstruction/keypoints and "
-                         "reconstruction/descriptors)", kapture_dir)
-    kt = keypoints_type or sorted(kd.keypoints)[0]
-    dt = descriptors_type or sorted(kd.descriptors)[0]
-    if kt not in kd.keypoints or dt not in kd.descriptors:
-        raise InputError(f"feature type not found: keypoints {sorted(kd.keypoints)}, "
-                         f"descriptors {sorted(kd.descriptors)}", kapture_dir)
-    kps, dsc = kd.keypoints[kt], kd.descriptors[dt]
-    sizes = {}
-    for sid, s in kd.sensors.items():
-        if s.sensor_type == "camera":
-            sizes[sid] = (int(float(s.camera_params[0])), int(float(s.camera_params[1])))
-    out_h5 = Path(out_h5)
-    out_h5.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_h5.with_name(out_h5.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
-        f.attrs["conf"] = json.dumps({"type": f"kapture:{kt}/{dt}", "pixel_offset": pixel_offset})
-        f.attrs["placecam_features"] = 1
-        f.attrs["extractor"] = f"kapture:{kt}/{dt}"
-        f.attrs["descriptor_dtype"] = np.dtype(dsc.dtype).name
-        f.attrs["descriptor_dim"] = int(dsc.dsize)
-        for _ts, sid, name in kapture.flatten(kd.records_camera, is_sorted=True):
-            if name not in kps or name not in dsc:
-                write_features(f, name, None, f"no kapture features of type {kt}/{dt}")
-                continue
-            k = image_keypoints_from_file(get_keypoints_fullpath(kt, str(kapture_dir), name),
-                                          kps.dtype, kps.dsize)
-            d = image_descriptors_from_file(get_descriptors_fullpath(dt, str(kapture_dir), name),
-                                            dsc.dtype, dsc.dsize)
-            if len(k) != len(d):
-                raise InputError(f"{len(k)} keypoints but {len(d)} descriptors", kapture_dir, name)
-            k = np.asarray(k, np.float64)
-            n = len(k)
-            feats = {
-                "keypoints": (k[:, :2] + pixel_offset).astype(np.float32),
-                "scales": np.ones(n, np.float32),
-                "orientations": np.zeros(n, np.float32),
-                "descriptors": np.asarray(d),
-                "image_size": sizes.get(sid, (0, 0)),
-            }
-            write_features(f, name, feats)
-    os.replace(tmp, out_h5)
-    return out_h5

@@ -32,6 +32,7 @@ from .localization import matching, pairs
 from .localization.frame import size_mismatch
 from .localization.maps import write_index
 from .utils.conf import merge_conf
+from .utils.executor import Task, executor_spec, open_executor
 from .utils.fileio import write_json
 from .utils.fingerprint import identity
 from .utils.geometry import to_rigid3d
@@ -114,19 +115,13 @@ def _match_pairs(images, cams, conf):
         m = pm.match(desc[i], desc[j])
         if len(m) < conf["min_verified_matches"]:
             continue
-        f = 0.5 * (_focal(cams[images[i]["camera"]]) + _focal(cams[images[j]["camera"]]))
+        f = 0.5 * (cams[images[i]["camera"]].focal_length
+                   + cams[images[j]["camera"]].focal_length)
         ok = matching.verify_with_poses(xn[i][m[:, 0]], xn[j][m[:, 1]], images[i]["pose"],
                                         images[j]["pose"], conf["verify_max_error_px"] / f)
         if ok.sum() >= conf["min_verified_matches"]:
             out[(int(i), int(j))] = m[ok]
     return pr, out
-
-
-def _focal(cam) -> float:
-    p = cam.params
-    if cam.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
-        return float(p[0])
-    return float(0.5 * (p[0] + p[1]))
 
 
 def _triangulate(images, cams, verified, model_dir: Path, conf) -> object:
@@ -246,11 +241,18 @@ def build_maps(
     conf: dict | None = None,
     joint: bool = False,
     cameras: list[str] | None = None,
+    workers: int = 1,
+    *,
+    executor: str | None = None,
+    scheduler: str | None = None,
 ) -> dict:
     """Build the maps of a kapture mapping traverse with known poses.
 
     Per camera (default): ``out_dir/<camera>/``; ``joint=True``: one model ``out_dir/joint/``.
     Models already complete (stats.json lists them with the same conf) are not rebuilt.
+    The models are tasks, one per camera: in this process, a pool of ``workers``, or on Dask
+    (``executor="dask"``, :mod:`placecam.utils.executor`), each worker reading the mapping
+    dataset and features by path and writing its model under ``out_dir``.
     Returns the stats dict written to ``out_dir/stats.json``:
     ``{"mode", "conf", "maps": {name: {num_images, num_points3D, mean_track_length,
     mean_reprojection_error_px, ...}}}``.
@@ -258,6 +260,7 @@ def build_maps(
     from .data.kapture_io import read_traverse
 
     conf = merge_conf(default_conf, conf, "mapping")
+    spec = executor_spec(executor, scheduler, workers)
     mapping_dir, out_dir = Path(mapping_dir), Path(out_dir)
     if not Path(features_h5).exists():
         raise InputError("features file not found (run `placecam features` first)", features_h5)
@@ -280,14 +283,28 @@ def build_maps(
             and old.get("inputs") == inputs and isinstance(old.get("maps"), dict)):
         stats["maps"] = old["maps"]  # models of the same inputs and options are kept
     groups = {JOINT: cams} if joint else {c: [c] for c in cams}
-    for name, group in groups.items():
-        if name in stats["maps"] and (out_dir / name / "index.h5").exists():
-            continue
-        log.info("mapping %s", name)
-        stats["maps"][name] = build_model(tr, features_h5, group, out_dir / name, conf)
-        write_json(stats_path, stats)
+    todo = {n: g for n, g in groups.items()
+            if not (n in stats["maps"] and (out_dir / n / "index.h5").exists())}
+    tasks = [Task(name=f"map {n}", fn=_model_task, path=str(mapping_dir),
+                  args=(n, str(mapping_dir), str(features_h5), g, str(out_dir / n), conf))
+             for n, g in todo.items()]
+    with open_executor(spec, None, len(tasks)) as ex:
+        for _, (name, st) in ex.completed(tasks):
+            stats["maps"][name] = st
+            write_json(stats_path, stats)
+    stats["maps"] = {n: stats["maps"][n] for n in sorted(stats["maps"])}  # any executor's order
     write_json(stats_path, stats)
     return stats
+
+
+def _model_task(_state, name: str, mapping_dir: str, features_h5: str, cameras: list[str],
+                model_dir: str, conf: dict) -> tuple[str, dict]:
+    """A worker's model: the mapping dataset read by path, the model written to ``model_dir``."""
+    from .data.kapture_io import read_traverse
+
+    log.info("mapping %s", name)
+    return name, build_model(read_traverse(Path(mapping_dir)), Path(features_h5), cameras,
+                             Path(model_dir), conf)
 
 
 def _previous_stats(path: Path) -> dict:

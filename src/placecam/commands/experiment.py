@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..utils.validate import positive
-from .options import out_dir
+from .options import EXECUTOR, SCHEDULER, flag_names, out_dir
 
 PRESETS = ("tiny", "demo", "paper")
 
@@ -40,10 +40,13 @@ def _finish(exp: Path, report: Path, conf) -> None:
     typer.echo(f"\nReport: {report}")
 
 
-def _run(conf, out: Path, dry_run: bool = False) -> None:
+def _run(conf, out: Path, dry_run: bool = False, executor: str | None = None,
+         scheduler: str | None = None) -> None:
     from .. import api
 
-    r = api.run_experiment(conf=conf, out=out_dir(out), echo=typer.echo, dry_run=dry_run)
+    with flag_names({"executor": "--executor", "scheduler": "--scheduler"}):
+        r = api.run_experiment(conf=conf, out=out_dir(out), echo=typer.echo, dry_run=dry_run,
+                               executor=executor, scheduler=scheduler)
     if not dry_run:
         _finish(r.exp_dir, r.report, conf)
 
@@ -53,6 +56,8 @@ def run_cmd(
     out: Path = typer.Option(None, "--out", "-o", help="Experiment folder (default: experiments/<config name>)."),
     workers: int = typer.Option(None, help="Worker processes (default: the configuration's)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Say which stages would run and why; run none."),
+    executor: str = EXECUTOR,
+    scheduler: str = SCHEDULER,
 ) -> None:
     """Run an experiment: data -> features -> maps -> localize -> select -> evaluate -> report."""
     from ..config import load_config, preset
@@ -61,7 +66,7 @@ def run_cmd(
     conf = preset(str(config)) if is_preset else load_config(config)
     if workers is not None:
         conf.workers = positive(workers, "--workers", integer=True)
-    _run(conf, out or Path("experiments") / config.stem, dry_run)
+    _run(conf, out or Path("experiments") / config.stem, dry_run, executor, scheduler)
 
 
 def demo_cmd(

@@ -172,5 +172,11 @@ def fordav_clock(
 
 
 def register(app: typer.Typer) -> None:
-    """Add the ``import`` command group to the ``placecam`` app."""
+    """Add the ``import`` command group to the ``placecam`` app: Ford AV logs, local features
+    of other tools (kapture, hloc) and results of other localizers (kapture-localization,
+    hloc)."""
+    from . import import_features, import_results
+
+    import_features.register(import_app)
+    import_results.register(import_app)
     app.add_typer(import_app, name="import")

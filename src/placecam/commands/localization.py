@@ -6,16 +6,30 @@ from pathlib import Path
 
 import typer
 
-from ..utils.validate import one_of
-from .options import deprecated, hidden, json_conf, names, out_dir, with_flags
+from ..utils.validate import one_of, positive
+from .options import (
+    EXECUTOR,
+    SCHEDULER,
+    deprecated,
+    hidden,
+    json_conf,
+    names,
+    out_dir,
+    with_flags,
+)
 
 _CONF = typer.Option(None, "--conf", help="more options: a JSON file or inline JSON.")
 _WORKERS = typer.Option(1, "--workers", help="worker processes.")
 _EXTRACTOR = typer.Option(None, "--extractor",
                           help="sift (default), xfeat, aliked or disk (learned: placecam[learned]).")
-_MATCHER = typer.Option(None, "--matcher", help="nn-ratio (default), nn-mutual, lightglue "
-                                                "(aliked, disk) or lighterglue (xfeat).")
+_MATCHER = typer.Option(None, "--matcher", help="auto (default: nn-ratio for SIFT-like, "
+                                                "nn-mutual for learned descriptors), nn-ratio, "
+                                                "nn-mutual, lightglue (aliked, disk) or "
+                                                "lighterglue (xfeat).")
 _DEVICE = typer.Option(None, "--device", help="learned models: cpu (default), cuda or auto.")
+_TIME_TOLERANCE = typer.Option(
+    None, "--time-tolerance-us", help="cameras with their own timestamps: the images within "
+                                      "this many microseconds of a frame's first are one frame (0).")
 
 
 def _features_conf(conf: dict, extractor: str | None, device: str | None) -> dict:
@@ -35,7 +49,7 @@ def _matcher_conf(conf: dict, matcher: str | None, device: str | None, extractor
 
     c = with_flags(conf, matcher=matcher, device=device)
     if "matcher" in c or extractor not in (None, "sift"):
-        check_matcher(c.get("matcher", "nn-ratio"), extractor, f"{where}.matcher")
+        check_matcher(c.get("matcher", "auto"), extractor, f"{where}.matcher")
     return c
 
 
@@ -73,6 +87,8 @@ def features_cmd(
     keypoints_type: str = typer.Option(None, help="kapture keypoints type to import."),
     descriptors_type: str = typer.Option(None, help="kapture descriptors type to import."),
     conf: str = _CONF,
+    executor: str = EXECUTOR,
+    scheduler: str = SCHEDULER,
 ) -> None:
     """Local features of every image of a traverse (pycolmap SIFT, or imported kapture)."""
     from .. import api
@@ -84,7 +100,8 @@ def features_cmd(
                                   first_octave=first_octave), extractor, device)
     r = api.extract_features(traverse=traverse, out=out, conf=c, workers=workers,
                              import_kapture=import_kapture, keypoints_type=keypoints_type,
-                             descriptors_type=descriptors_type)
+                             descriptors_type=descriptors_type, executor=executor,
+                             scheduler=scheduler)
     typer.echo(f"{r.num_images} images, {r.num_failed} failed: {r.path}")
 
 
@@ -103,6 +120,8 @@ def map_cmd(
     matcher: str = _MATCHER,
     device: str = _DEVICE,
     conf: str = _CONF,
+    executor: str = EXECUTOR,
+    scheduler: str = SCHEDULER,
     mapping_m: Path = hidden("-m"),
 ) -> None:
     """Triangulate maps from the known poses of a mapping traverse (COLMAP models)."""
@@ -124,9 +143,12 @@ def map_cmd(
     c = _matcher_conf(with_flags(json_conf(conf), min_track_length=min_track_length), matcher,
                       device, ex, "mapping")
     merge_conf(default_conf, c, "mapping")  # refused before any work
-    api.extract_features(traverse=mapping, out=fh5, workers=workers, conf=fc or None)
+    if not (fh5.exists() and ex.startswith(("kapture:", "hloc:"))):  # imported: kept as is
+        api.extract_features(traverse=mapping, out=fh5, workers=workers, conf=fc or None,
+                             executor=executor, scheduler=scheduler)
     r = api.build_maps(mapping=mapping, features=fh5, out=out, conf=c, joint=not per_camera,
-                       cameras=names(cameras, "--cameras"))
+                       cameras=names(cameras, "--cameras"), workers=workers,
+                       executor=executor, scheduler=scheduler)
     typer.echo(f"{'map':8s} {'images':>7s} {'points':>8s} {'track':>6s} {'reproj_px':>9s}")
     for name, s in r.stats["maps"].items():
         typer.echo(f"{name:8s} {s['num_images']:7d} {s['num_points3D']:8d} "
@@ -152,10 +174,17 @@ def localize_cmd(
                                     help="errors of the rig (vehicle) pose, or camera (rig)."),
     cameras: str = typer.Option(None, help="comma-separated cameras (default: all)."),
     top_k: int = typer.Option(None, help="map images matched per query image (8)."),
-    prior: str = typer.Option(None, help="coarse prior: auto, gnss or pose (auto)."),
+    prior: str = typer.Option(
+        None, help="coarse prior: auto (default: pairs if given, GNSS, global features, "
+                   "retrieval), gnss, gnss+retrieval, global_features, retrieval, pairs, oracle."),
+    pairs: Path = typer.Option(None, "--pairs", help="pairs file (hloc or kapture layout): "
+                                                     "the map images of each query image."),
     matcher: str = _MATCHER,
     device: str = _DEVICE,
+    time_tolerance_us: int = _TIME_TOLERANCE,
     conf: str = _CONF,
+    executor: str = EXECUTOR,
+    scheduler: str = SCHEDULER,
     maps_old: Path = hidden("--maps"),
     frame_old: str = hidden("--frame"),
 ) -> None:
@@ -170,12 +199,23 @@ def localize_cmd(
     one_of(error_frame, ("rig", "camera"), "--error-frame")
     if selection is not None and selection.is_dir():
         selection = selection / "selection.json"
-    c = _localize_conf(with_flags(json_conf(conf), top_k=top_k, prior=prior), matcher, device,
+    if pairs is not None and not pairs.is_file():
+        raise InputError("pairs file not found", pairs)
+    if time_tolerance_us is not None:
+        positive(time_tolerance_us, "--time-tolerance-us", integer=True, allow_zero=True)
+    c = _localize_conf(with_flags(json_conf(conf), top_k=top_k, prior=prior,
+                                  pairs=None if pairs is None else str(pairs),
+                                  time_tolerance_us=time_tolerance_us), matcher, device,
                        maps_dir, mapping, mapping_features)
     r = api.localize(maps_dir=maps_dir, query=query, out=out, mapping=mapping,
                      mapping_features=mapping_features, query_features=query_features,
                      conf=c, selection=selection, workers=workers, gpnp=gpnp, error_frame=error_frame,
-                     cameras=names(cameras, "--cameras"))
+                     cameras=names(cameras, "--cameras"), executor=executor,
+                     scheduler=scheduler)
+    served = sorted(set(r.table["prior"].dropna())) if "prior" in r.table else []
+    typer.echo(f"prior: {', '.join(served) or 'none'}"
+               + ("  (ORACLE: ground-truth positions, no vehicle has them)"
+                  if "oracle" in served else ""))
     for cam, g in r.table.groupby("camera"):
         ok = g["success"]
         med = g.loc[ok, "t_err_m"].median() if ok.any() else float("nan")

@@ -17,6 +17,12 @@ from ..errors import InputError
 
 log = logging.getLogger("placecam")
 
+EXECUTOR = typer.Option(None, "--executor",
+                        help="where the tasks run: local (a process pool, default) or dask.")
+SCHEDULER = typer.Option(None, "--scheduler",
+                         help="dask: the scheduler, tcp://host:8786 (default: a LocalCluster "
+                              "of --workers processes).")
+
 
 def deprecated(new, old, new_flag: str, old_flag: str):
     """The value of ``new_flag``, or of its deprecated alias ``old_flag`` (with a warning)."""

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..utils.validate import positive
 from .options import deprecated, flag_names, hidden, names, out_dir
 
 # Configuration keys -> this module's flags (for error messages).
@@ -18,6 +19,10 @@ SELECT_FLAGS = {
     "selection.places.stride_frames": "--place-stride", "selection.places.slice_m": "--slice-m",
     "selection.places.max_offroute_m": "--max-offroute-m", "selection.min_samples": "--min-samples",
 }
+_TIME_TOLERANCE = typer.Option(
+    0, "--time-tolerance-us", help="a kapture --frames folder of cameras with their own "
+                                   "timestamps: group its images into frames as `placecam "
+                                   "localize --time-tolerance-us` did (microseconds).")
 EVALUATE_FLAGS = {"evaluate.policies": "--policies", "evaluate.seed": "--policy-seed",
                   "evaluate.weak_cost": "--weak-cost", "evaluate.min_inliers": "--min-inliers"}
 
@@ -48,6 +53,7 @@ def select_cmd(
     min_samples: int = typer.Option(5, help="Training samples a camera needs at a place to be eligible."),
     max_offroute_m: float = typer.Option(30.0, help="A prior farther than this from the route is off-route."),
     cameras: str = typer.Option(None, help="Comma-separated cameras (default: all in the table)."),
+    time_tolerance_us: int = _TIME_TOLERANCE,
     seed_old: int = hidden("--seed"),
 ) -> None:
     """Learn the place -> camera table from a training traverse's localization results."""
@@ -66,9 +72,10 @@ def select_cmd(
         cconf = CostConfig(p=p, x_max=x_max, bandwidth=bandwidth, n_samples=n_samples,
                            method=method, seed=seed)
         sconf = SelectionConfig(places=pconf, cost=cconf, min_samples=min_samples)
+    positive(time_tolerance_us, "--time-tolerance-us", integer=True, allow_zero=True)
     r = api.select(results=results, frames=frames, out=out_dir(out), logs=logs,
                    conf=sconf,
-                   cameras=names(cameras, "--cameras"))
+                   cameras=names(cameras, "--cameras"), time_tolerance_us=time_tolerance_us)
     sel = r.selection
     t = sel.table
     typer.echo(f"{len(t)} places over {sel.places.route.length_m:.0f} m, "
@@ -93,6 +100,7 @@ def evaluate_cmd(
                                                "this is a weak prior (1.0)."),
     min_inliers: int = typer.Option(None, help="Hybrid: fewer PnP inliers trigger the "
                                                "query-time fallback (30)."),
+    time_tolerance_us: int = _TIME_TOLERANCE,
     seed_old: int = hidden("--seed"),
 ) -> None:
     """Evaluate every policy on query results: recall per log, failed slices, compute cost."""
@@ -105,8 +113,9 @@ def evaluate_cmd(
         conf = EvalConfig(**with_flags({}, seed=seed, weak_cost=weak_cost,
                                        min_inliers=min_inliers,
                                        policies=names(policies, "--policies")))
+    positive(time_tolerance_us, "--time-tolerance-us", integer=True, allow_zero=True)
     r = api.evaluate(results=results, frames=frames, selection=selection, out=out_dir(out),
-                     conf=conf)
+                     conf=conf, time_tolerance_us=time_tolerance_us)
     typer.echo("Recall (%) per log and tolerance:\n")
     typer.echo(summary_markdown(r.evaluation))
     typer.echo("Failed slices:\n")

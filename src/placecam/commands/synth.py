@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import InputError
+from .options import EXECUTOR, SCHEDULER
 
 
 def _parse_size(size: str | None) -> tuple[int, int] | None:
@@ -43,14 +44,18 @@ def register(app: typer.Typer) -> None:
         workers: int = typer.Option(
             None, "--workers", help="Renderer processes (default: one per core, at most 8)."
         ),
+        executor: str = EXECUTOR,
+        scheduler: str = SCHEDULER,
     ):
         """Render the synthetic route with the four-camera rig, one kapture dataset per traverse."""
         from .. import api
         from .options import flag_names, names, out_dir  # noqa: I001
 
-        with flag_names({"scenario": "--scenario", "workers": "--workers"}):
+        with flag_names({"scenario": "--scenario", "workers": "--workers",
+                         "executor": "--executor", "scheduler": "--scheduler"}):
             r = api.synth(out=out_dir(out), scenario=scenario, seed=seed, length_m=length_m,
                           size=_parse_size(size), traverses=names(traverses, "--traverses"),
-                          progress=not no_progress, gnss_sigma_m=gnss_sigma_m, workers=workers)
+                          progress=not no_progress, gnss_sigma_m=gnss_sigma_m, workers=workers,
+                          executor=executor, scheduler=scheduler)
         for name, p in r.paths.items():
             typer.echo(f"{name}: {p}")

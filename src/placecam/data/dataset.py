@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -9,21 +11,63 @@ import numpy as np
 
 from ..utils.geometry import Pose
 
-# Number of intrinsic parameters of each COLMAP camera model (without width and height).
-CAMERA_MODEL_NUM_PARAMS = {
-    "SIMPLE_PINHOLE": 3,
-    "PINHOLE": 4,
-    "SIMPLE_RADIAL": 4,
-    "RADIAL": 5,
-    "OPENCV": 8,
-    "OPENCV_FISHEYE": 8,
-    "FULL_OPENCV": 12,
-}
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A COLMAP camera model: its parameter count and where its focal lengths and principal
+    point sit among the parameters (``params`` without width/height)."""
+
+    name: str
+    model_id: int
+    num_params: int
+    focal_idxs: tuple[int, ...]
+    principal_point_idxs: tuple[int, ...]
+
+
+@functools.cache
+def camera_models() -> dict[str, CameraModel]:
+    """Every camera model of the installed pycolmap that has a focal length, in COLMAP's model
+    id order (SIMPLE_PINHOLE, PINHOLE, ..., FULL_OPENCV, FOV, ..., EUCM). Spherical models
+    without one (EQUIRECTANGULAR) are left out: PnP, GPnP and the epipolar checks need one."""
+    import pycolmap
+
+    out = {}
+    for name, mid in sorted(pycolmap.CameraModelId.__members__.items(), key=lambda kv: int(kv[1])):
+        if int(mid) < 0:  # INVALID
+            continue
+        cam = pycolmap.Camera.create_from_model_id(0, mid, 1.0, 2, 2)
+        if len(cam.focal_length_idxs()):
+            out[name] = CameraModel(name, int(mid), len(cam.params),
+                                    tuple(int(i) for i in cam.focal_length_idxs()),
+                                    tuple(int(i) for i in cam.principal_point_idxs()))
+    return out
+
+
+class _NumParams(Mapping[str, int]):
+    """Model name -> number of intrinsic parameters, read from pycolmap on first use (so that
+    importing this module stays cheap)."""
+
+    def __getitem__(self, model: str) -> int:
+        return camera_models()[model].num_params
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(camera_models())
+
+    def __len__(self) -> int:
+        return len(camera_models())
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+
+# Number of intrinsic parameters of each supported COLMAP camera model (without width and height).
+CAMERA_MODEL_NUM_PARAMS: Mapping[str, int] = _NumParams()
 
 
 @dataclass
 class Camera:
-    """A camera's intrinsics in COLMAP's model naming (``params`` without width/height)."""
+    """A camera's intrinsics in COLMAP's model naming (``params`` without width/height): any
+    model of :func:`camera_models`, its distortion included."""
 
     name: str
     model: str
@@ -41,6 +85,20 @@ class Camera:
                 f"camera {self.name}: model {self.model} takes {want} parameters, got {len(self.params)}"
             )
 
+    @property
+    def focal_length(self) -> float:
+        """The mean focal length in pixels (the scale of a pixel threshold in normalized units)."""
+        return float(np.mean(self.params[list(camera_models()[self.model].focal_idxs)]))
+
+    def pinhole(self) -> Camera:
+        """The PINHOLE camera with this camera's focal lengths and principal point, no
+        distortion (the camera of its undistorted, normalized keypoints scaled back to pixels)."""
+        m = camera_models()[self.model]
+        f = self.params[list(m.focal_idxs)]
+        fx, fy = (f[0], f[0]) if len(f) == 1 else (f[0], f[1])
+        cx, cy = self.params[list(m.principal_point_idxs)]
+        return Camera(self.name, "PINHOLE", self.width, self.height, [fx, fy, cx, cy])
+
     def to_pycolmap(self, camera_id: int = 1):
         """The camera as a ``pycolmap.Camera``."""
         import pycolmap
@@ -54,7 +112,8 @@ class Camera:
         )
 
     def to_poselib(self) -> dict:
-        """The camera as PoseLib's camera dictionary."""
+        """The camera as PoseLib's camera dictionary (PoseLib 2.0.5 implements only
+        SIMPLE_PINHOLE..FULL_OPENCV: see ``localization.pnp`` for the others)."""
         return {
             "model": self.model,
             "width": int(self.width),
@@ -71,6 +130,13 @@ class Frame:
     ``rig_from_world`` is set when the dataset has a rig trajectory. ``images`` maps camera
     name to the image path relative to the traverse's image folder. ``gnss`` is the coarse
     prior position in the dataset's local metric frame, or None (no fix).
+
+    A frame of unsynchronized cameras (:func:`placecam.data.time_groups.group_frames`) holds
+    images taken at several times: ``image_timestamps`` gives each camera's own capture time
+    (empty: every image at ``timestamp``), ``cam_from_world`` each camera's pose at its own
+    time, ``rig_from_world`` the rig at ``timestamp``, and ``image_rig_from_world`` the rig
+    at each camera's capture time where the rig trajectory gives it (at that time or
+    interpolated between its neighbours; empty for synchronized images).
     """
 
     timestamp: int
@@ -78,6 +144,8 @@ class Frame:
     cam_from_world: dict[str, Pose] = field(default_factory=dict)
     rig_from_world: Pose | None = None
     gnss: np.ndarray | None = None
+    image_timestamps: dict[str, int] = field(default_factory=dict)
+    image_rig_from_world: dict[str, Pose] = field(default_factory=dict)
 
 
 @dataclass

@@ -35,9 +35,17 @@ def bridge_prior_gaps(timestamps: np.ndarray, prior: np.ndarray) -> np.ndarray:
     return prior
 
 
-def frames_from_traverse(traverse: Traverse, bridge_gaps: bool = True) -> pd.DataFrame:
+def frames_from_traverse(traverse: Traverse, bridge_gaps: bool = True,
+                         time_tolerance_us: int = 0) -> pd.DataFrame:
     """The frames table of a traverse, in timestamp order; GNSS gaps bridged (see
-    :func:`bridge_prior_gaps`) unless ``bridge_gaps`` is False."""
+    :func:`bridge_prior_gaps`) unless ``bridge_gaps`` is False. ``time_tolerance_us`` groups
+    the images of unsynchronized cameras into frames first, as localization does
+    (:func:`placecam.data.time_groups.group_frames`): one row per group, at its reference
+    timestamp."""
+    if time_tolerance_us:
+        from .time_groups import group_frames
+
+        traverse = group_frames(traverse, time_tolerance_us)
     gt = traverse.frame_positions()
     prior = traverse.gnss_positions()
     if bridge_gaps:
@@ -50,9 +58,11 @@ def frames_from_traverse(traverse: Traverse, bridge_gaps: bool = True) -> pd.Dat
     return df.sort_values("timestamp").reset_index(drop=True)
 
 
-def read_frames(path: str | Path) -> pd.DataFrame:
+def read_frames(path: str | Path, time_tolerance_us: int = 0) -> pd.DataFrame:
     """Frames table from a kapture dataset folder or a table file (timestamp, x, y, z, prior_*).
 
+    A kapture folder's images within ``time_tolerance_us`` are one frame, as localization
+    grouped them (see :func:`frames_from_traverse`); a table file has its frames already.
     A table file is checked: at least one row, integer timestamps without duplicates, numbers
     (NaN, or an empty cell, where a position is unknown), never an infinite value, and each of
     the position and the prior given in full (x, y, z) or not at all.
@@ -61,7 +71,7 @@ def read_frames(path: str | Path) -> pd.DataFrame:
     if path.is_dir():
         from .kapture_io import read_traverse
 
-        return frames_from_traverse(read_traverse(path))
+        return frames_from_traverse(read_traverse(path), time_tolerance_us=time_tolerance_us)
     df = read_table(path)
     if "timestamp" not in df.columns:
         raise InputError("missing column 'timestamp' (need timestamp, x, y, z[, prior_x, prior_y, prior_z])", path)

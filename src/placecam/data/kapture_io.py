@@ -127,6 +127,13 @@ class _Checked:
         return {s for s, t in self.sensor_type.items() if t == "camera"}
 
 
+def kapture_camera_models() -> list[str]:
+    """The camera models both kapture and placecam (pycolmap) know, in COLMAP's order."""
+    import kapture
+
+    return [m for m in CAMERA_MODEL_NUM_PARAMS if m in kapture.CameraType.__members__]
+
+
 def _check_sensors(path: Path) -> _Checked:
     lines: dict[str, str] = {}
     types: dict[str, str] = {}
@@ -146,11 +153,14 @@ def _check_sensors(path: Path) -> _Checked:
         if not all(v > 0 and v == int(v) for v in vals[:2]):
             raise InputError(f"camera {sid!r}: width and height must be positive integers, got "
                              f"{row[4]}, {row[5]}", path, rec)
+        supported = kapture_camera_models()
+        if row[3] in CAMERA_MODEL_NUM_PARAMS and row[3] not in supported:
+            raise InputError(f"camera {sid!r}: kapture cannot store COLMAP's camera model "
+                             f"{row[3]} (supported: {', '.join(supported)})", path, rec)
         try:
             Camera(sid, row[3], int(vals[0]), int(vals[1]), vals[2:])
         except ValueError as exc:
-            raise InputError(f"{exc} (supported: {', '.join(CAMERA_MODEL_NUM_PARAMS)})", path,
-                             rec) from exc
+            raise InputError(f"{exc} (supported: {', '.join(supported)})", path, rec) from exc
     return _Checked(lines, types, set())
 
 
@@ -353,6 +363,10 @@ def kapture_sensors(cameras: dict[str, Camera], only: list[str] | None = None):
     sensors = kapture.Sensors()
     for cid in (only if only is not None else list(cameras)):
         cam = cameras[cid]
+        if cam.model not in kapture_camera_models():
+            raise InputError(f"kapture cannot store COLMAP's camera model {cam.model} "
+                             f"(supported: {', '.join(kapture_camera_models())})", "sensors.txt",
+                             f"camera {cid}")
         sensors[cid] = kapture.Camera(cam.model, [cam.width, cam.height, *cam.params.tolist()],
                                       name=cid)
     return sensors

@@ -21,8 +21,17 @@ RESULT_COLUMNS = [
     "traverse", "timestamp", "camera", "success", *POSE_COLUMNS, *STAT_COLUMNS,
     "t_err_m", "r_err_deg", "runtime_s",
 ]
-# Optional columns a pipeline may add: the reason of a failure, the evaluation frame.
-OPTIONAL_COLUMNS = ["error", "frame"]
+# Optional columns a pipeline may add: the reason of a failure, the evaluation frame, and
+# which coarse prior served the row (gnss, gnss+retrieval, global_features, retrieval, pairs,
+# oracle; absent or "unknown" for results from elsewhere). For cameras with their own
+# timestamps (placecam.data.time_groups), a row's ``timestamp`` is its frame's reference
+# timestamp: ``image_timestamp`` is a camera row's own capture time, and ``sync`` says how a
+# gpnp row combined the cameras (SYNC_MODES; None on camera rows).
+OPTIONAL_COLUMNS = ["error", "frame", "prior", "sync", "image_timestamp"]
+# "exact": every camera at the frame's timestamp; "interpolated": cameras taken at other times
+# moved to it with the rig trajectory's motion; "exact_only": no trajectory to do so, the
+# cameras taken at other times left out.
+SYNC_MODES = ("exact", "interpolated", "exact_only")
 
 
 # The recall tolerances (metres, degrees) of the paper and kapture_evaluate.py, and the recall
@@ -30,6 +39,27 @@ OPTIONAL_COLUMNS = ["error", "frame"]
 # policies, the report and the CLI all read these defaults from here.
 RECALL_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 FAILURE_RECALL: tuple[float, ...] = (0.30, 0.50, 0.70)
+
+
+def results_frame(rows: list[dict]) -> pd.DataFrame:
+    """Result rows (dicts) as the results table with the optional columns, typed and sorted
+    (timestamp, camera, gpnp last)."""
+    cols = RESULT_COLUMNS + OPTIONAL_COLUMNS
+    df = pd.DataFrame([{c: r.get(c) for c in cols} for r in rows], columns=cols)
+    for c in RESULT_COLUMNS:
+        if c not in ("traverse", "camera", "success", "timestamp"):
+            df[c] = pd.to_numeric(df[c], errors="coerce").astype("float64")
+    df["success"] = df["success"].astype(bool)
+    df["timestamp"] = df["timestamp"].astype("int64")
+    df["error"] = df["error"].astype(object).where(df["error"].notna(), None)
+    df["prior"] = df["prior"].astype(object)
+    df["sync"] = df["sync"].astype(object).where(df["sync"].notna(), None)
+    df["image_timestamp"] = pd.array([None if pd.isna(v) else int(v) for v in df["image_timestamp"]],
+                                     dtype="Int64")  # exact, however large (no float on the way)
+    order = {c: k for k, c in enumerate(sorted(set(df["camera"]) - {GPNP}))}
+    order[GPNP] = len(order)
+    df = df.assign(_o=df["camera"].map(order)).sort_values(["timestamp", "_o"]).drop(columns="_o")
+    return df.reset_index(drop=True)
 
 
 def empty_results() -> pd.DataFrame:

@@ -53,17 +53,35 @@ class FrameJob:
     gt_cam: dict[str, Pose] = field(default_factory=dict)
     gpnp: bool = False
     fail_reason: str | None = None
+    candidates: dict[str, list[str]] = field(default_factory=dict)  # camera -> map images
+    prior_kind: str | None = None  # which coarse prior served (the results' ``prior``)
+    camera_prior: dict[str, str] = field(default_factory=dict)  # cameras served otherwise
+    # Unsynchronized cameras (placecam.data.time_groups): each camera's own capture time
+    # (empty: all at ``timestamp``), the rig ground truth at the capture time of each camera
+    # taken at another time, and the rig's motion rig(t_c)_from_rig(t_ref) where known.
+    image_timestamps: dict[str, int] = field(default_factory=dict)
+    gt_rig_of: dict[str, Pose] = field(default_factory=dict)
+    rig_motion: dict[str, Pose] = field(default_factory=dict)
+
+    def taken_at(self, cam: str) -> int:
+        """The capture time of camera ``cam``'s image."""
+        return int(self.image_timestamps.get(cam, self.timestamp))
 
 
-def correspondences(feats: dict, cmap: CameraMap, prior_xy: np.ndarray, conf: dict):
+def correspondences(feats: dict, cmap: CameraMap, prior_xy: np.ndarray, conf: dict,
+                    candidates: list[str] | None = None):
     """2D-3D correspondences of a query image: (points2D [N x 2], points3D [N x 3], kp indices).
 
-    The query is matched to the ``top_k`` map images nearest the prior with ``conf["matcher"]``
-    (``nn-ratio``, the default, as in earlier releases; a learned matcher needs the query's
-    and the map's features to be of its extractor)."""
-    dims = int(conf["prior_dims"])
-    top = pairs.nearest_images(prior_xy[:dims], cmap.centers[:, :dims], int(conf["top_k"]))
-    if conf["matcher"] == "nn-ratio":
+    The query is matched with ``conf["matcher"]`` (``nn-ratio``, the default, as in earlier
+    releases; a learned matcher needs the query's and the map's features to be of its
+    extractor) to its ``candidates`` (map image names, from the coarse prior), or without
+    them to the ``top_k`` map images nearest the prior position."""
+    if candidates is not None:
+        top = [cmap.row[n] for n in candidates if n in cmap.row]
+    else:
+        dims = int(conf["prior_dims"])
+        top = pairs.nearest_images(prior_xy[:dims], cmap.centers[:, :dims], int(conf["top_k"]))
+    if matching.resolve_matcher(conf, feats, "localize.matcher") == "nn-ratio":
         dq = matching.normalize_descriptors(feats["descriptors"])
         match = lambda k: matching.match_descriptors(  # noqa: E731
             dq, cmap.descriptors(k), conf["matching"], normalized=True)
@@ -72,18 +90,22 @@ def correspondences(feats: dict, cmap: CameraMap, prior_xy: np.ndarray, conf: di
         pq = pm.prepare(feats)
         match = lambda k: pm.match(pq, matching.prepared_map_image(  # noqa: E731
             pm, cmap.features_h5, cmap.names[k], conf["cache_size"]))
-    pairs_2d3d = []
+    pairs_2d3d, xyz = [], []
     for k in top:
         m = match(int(k))
         if len(m) == 0:
             continue
-        p = cmap.p3d_idx[int(k)][m[:, 1]]
+        ip = cmap.image_points(int(k))  # read on demand, kept in the map's LRU of images
+        p = ip.rows[m[:, 1]]
         ok = p >= 0
         pairs_2d3d.append(np.stack([m[ok, 0], p[ok]], 1))
+        xyz.append(ip.xyz_of(p[ok]))
     if not pairs_2d3d:
         return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, np.int64)
-    u = np.unique(np.concatenate(pairs_2d3d), axis=0)  # unique (keypoint, 3D point) pairs
-    return feats["keypoints"][u[:, 0]].astype(np.float64), cmap.points3D[u[:, 1]], u[:, 0]
+    # Unique (keypoint, 3D point row) pairs, sorted; a row's xyz is the same from any image.
+    u, first = np.unique(np.concatenate(pairs_2d3d), axis=0, return_index=True)
+    p3 = np.concatenate(xyz)[first].reshape(-1, 3)
+    return feats["keypoints"][u[:, 0]].astype(np.float64), p3, u[:, 0]
 
 
 def size_mismatch(feats: dict, camera: Camera) -> str | None:
@@ -94,6 +116,42 @@ def size_mismatch(feats: dict, camera: Camera) -> str | None:
         return None
     return (f"the image is {size[0]}x{size[1]} but sensors.txt gives camera {camera.name} "
             f"{camera.width}x{camera.height}")
+
+
+def rig_ground_truth(fr, cam_from_rig: dict[str, Pose]) -> Pose | None:
+    """The rig pose of a frame at its timestamp: its trajectory's, or derived from the pose of
+    a camera taken at that time and the rig."""
+    if fr.rig_from_world is not None or not cam_from_rig or not fr.cam_from_world:
+        return fr.rig_from_world
+    at = fr.image_timestamps
+    c0 = next((c for c in sorted(fr.cam_from_world)
+               if c in cam_from_rig and at.get(c, fr.timestamp) == fr.timestamp), None)
+    return None if c0 is None else cam_from_rig[c0].inverse() * fr.cam_from_world[c0]
+
+
+def camera_rig_ground_truth(fr, cam_from_rig: dict[str, Pose]) -> dict[str, Pose]:
+    """Per camera of the frame taken at another time than its timestamp, the rig pose at the
+    camera's own time: ``cam_from_rig^-1 * the camera's ground truth``."""
+    return {c: cam_from_rig[c].inverse() * fr.cam_from_world[c]
+            for c, t in fr.image_timestamps.items()
+            if t != fr.timestamp and c in cam_from_rig and c in fr.cam_from_world}
+
+
+def estimate_errors(pose_est: Pose, cam: str, cam_from_rig: dict[str, Pose], gt_rig: Pose | None,
+                    gt_cam: dict[str, Pose], error_frame: str) -> tuple[float, float, str]:
+    """(t_err m, r_err deg, frame) of camera ``cam``'s estimate ``cam_from_world``: on the rig
+    pose (``cam_from_rig^-1 * estimate`` against ``gt_rig``) when ``error_frame`` is "rig" and
+    the rig is known, else on the camera's own pose (NaN without ground truth)."""
+    cfr = cam_from_rig.get(cam)
+    if error_frame == "rig" and cfr is not None and gt_rig is not None:
+        est = cfr.inverse() * pose_est
+        te, re = pose_errors(est.qvec, est.tvec, gt_rig.qvec, gt_rig.tvec)
+        return float(te[0]), float(re[0]), "rig"
+    gt = gt_cam.get(cam)
+    if gt is None:
+        return np.nan, np.nan, "camera" if error_frame == "camera" or cfr is None else "rig"
+    te, re = pose_errors(pose_est.qvec, pose_est.tvec, gt.qvec, gt.tvec)
+    return float(te[0]), float(re[0]), "camera"
 
 
 def pose_columns(p: Pose) -> dict:
@@ -134,17 +192,9 @@ class FrameLocalizer:
 
     def errors(self, pose_est: Pose, cam: str, job: FrameJob) -> tuple[float, float, str]:
         """(t_err, r_err, frame) of a camera estimate, on the rig pose when possible."""
-        cfr = self.ctx.cam_from_rig.get(cam)
-        mode = self.ctx.error_frame
-        if mode == "rig" and cfr is not None and job.gt_rig is not None:
-            est = cfr.inverse() * pose_est
-            te, re = pose_errors(est.qvec, est.tvec, job.gt_rig.qvec, job.gt_rig.tvec)
-            return float(te[0]), float(re[0]), "rig"
-        gt = job.gt_cam.get(cam)
-        if gt is None:
-            return np.nan, np.nan, "camera" if mode == "camera" or cfr is None else "rig"
-        te, re = pose_errors(pose_est.qvec, pose_est.tvec, gt.qvec, gt.tvec)
-        return float(te[0]), float(re[0]), "camera"
+        return estimate_errors(pose_est, cam, self.ctx.cam_from_rig,
+                               job.gt_rig_of.get(cam, job.gt_rig), job.gt_cam,
+                               self.ctx.error_frame)
 
     def localize(self, job: FrameJob) -> list[dict]:
         """Rows of one timestamp: one per camera in ``job.cameras`` (+ gpnp if asked)."""
@@ -156,6 +206,9 @@ class FrameLocalizer:
         for r in rows:
             r.setdefault("error", None)
             r.setdefault("frame", self.ctx.error_frame)
+            r["prior"] = job.camera_prior.get(r["camera"], job.prior_kind)
+            if r["camera"] != GPNP:
+                r["image_timestamp"] = job.taken_at(r["camera"])
         return rows
 
     def _camera_row(self, job: FrameJob, cam: str, corr: dict) -> dict:
@@ -175,7 +228,8 @@ class FrameLocalizer:
         if bad_size:
             return failure_row(trav, ts, cam, error=f"{name}: {bad_size}",
                                runtime_s=time.perf_counter() - t0)
-        p2, p3, _ = correspondences(feats, self.maps[cam], job.prior, self.conf)
+        p2, p3, _ = correspondences(feats, self.maps[cam], job.prior, self.conf,
+                                    job.candidates.get(cam) if job.prior_kind else None)
         est = pnp.estimate_pose(p2, p3, self.ctx.cameras[cam], self.conf["pnp"])
         dt = time.perf_counter() - t0
         corr[cam] = (p2, p3, dt, len(feats["keypoints"]))
@@ -189,23 +243,47 @@ class FrameLocalizer:
         row.update(t_err_m=te, r_err_deg=re, frame=fr)
         return row
 
+    def _gpnp_cameras(self, job: FrameJob, cams: list[str]) -> tuple[list[str], list[Pose], str]:
+        """The cameras of a generalized PnP at the frame's timestamp, their ``cam_from_rig``
+        there, and the row's ``sync``: a camera taken at another time t_c is moved to the
+        frame's time t_ref with the rig's motion, ``cam_from_rig * rig(t_c)_from_rig(t_ref)``
+        ("interpolated"), or left out where the rig trajectory does not give it
+        ("exact_only"); "exact" when every camera was taken at the frame's timestamp."""
+        rig = self.ctx.cam_from_rig
+        use, cfr, moved, dropped = [], [], False, False
+        for c in cams:
+            if job.taken_at(c) == job.timestamp:
+                use.append(c)
+                cfr.append(rig[c])
+            elif c in job.rig_motion:
+                use.append(c)
+                cfr.append(rig[c] * job.rig_motion[c])
+                moved = True
+            else:
+                dropped = True
+        return use, cfr, "interpolated" if moved else "exact_only" if dropped else "exact"
+
     def _gpnp_row(self, job: FrameJob, corr: dict) -> dict:
         ctx = self.ctx
         trav, ts = ctx.traverse, job.timestamp
-        cams = [c for c in sorted(corr) if c in ctx.cam_from_rig]
+        sync = self._gpnp_cameras(job, [c for c in job.cameras if c in ctx.cam_from_rig])[2]
+        cams, cams_from_rig, _ = self._gpnp_cameras(
+            job, [c for c in sorted(corr) if c in ctx.cam_from_rig])
         t0 = time.perf_counter()
         if not cams:
-            return failure_row(trav, ts, GPNP, error=job.fail_reason or
-                               "no camera with 2D-3D correspondences", frame="rig")
+            why = ("no camera with 2D-3D correspondences" if sync != "exact_only" else
+                   "no camera taken at the frame's timestamp has 2D-3D correspondences (the "
+                   "others need a rig trajectory to be moved to it)")
+            return failure_row(trav, ts, GPNP, error=job.fail_reason or why, frame="rig",
+                               sync=sync)
         est = pnp.estimate_generalized_pose(
-            [corr[c][0] for c in cams], [corr[c][1] for c in cams],
-            [ctx.cam_from_rig[c] for c in cams], [ctx.cameras[c] for c in cams],
-            self.conf["gpnp"])
+            [corr[c][0] for c in cams], [corr[c][1] for c in cams], cams_from_rig,
+            [ctx.cameras[c] for c in cams], self.conf["gpnp"])
         dt = time.perf_counter() - t0 + sum(corr[c][2] for c in cams)
         stats = dict(num_keypoints=int(sum(corr[c][3] for c in cams)),
                      num_matches_3d=int(sum(len(corr[c][0]) for c in cams)),
                      num_inliers=est.num_inliers, inlier_ratio=est.inlier_ratio, runtime_s=dt,
-                     frame="rig")
+                     frame="rig", sync=sync)
         if not est.success:
             return failure_row(trav, ts, GPNP, error=est.reason, **stats)
         row = {"traverse": trav, "timestamp": ts, "camera": GPNP, "success": True,

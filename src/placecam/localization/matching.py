@@ -2,7 +2,11 @@
 
 Matchers (``mapping.matcher``, ``localize.matcher``):
 
-- ``nn-ratio`` (default): mutual nearest neighbours with Lowe's ratio test (the ``matching``
+- ``auto`` (default): the matcher that fits the descriptor (:func:`resolve_matcher`):
+  ``nn-ratio`` for SIFT-like descriptors (uint8, or 128-d from a source whose type name says
+  SIFT: RootSIFT, hloc's ``feats-sift``), ``nn-mutual`` for learned float descriptors (XFeat,
+  ALIKED, DISK, imported R2D2, SuperPoint, D2-Net, ...); the ``auto`` options choose both
+- ``nn-ratio``: mutual nearest neighbours with Lowe's ratio test (the ``matching``
   options); any descriptor: SIFT uint8, learned or imported float descriptors are
   L2-normalised and compared by cosine similarity
 - ``nn-mutual``: mutual nearest neighbours above a cosine similarity (``nn-mutual`` options),
@@ -20,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,12 +41,19 @@ default_conf: dict = {
     "max_distance": 0.9,  # max L2 distance between unit descriptors (2.0 disables it)
 }
 
-MATCHERS = ("nn-ratio", "nn-mutual", "lightglue", "lighterglue")
+MATCHERS = ("nn-ratio", "nn-mutual", "lightglue", "lighterglue", "auto")
 NN_MATCHERS = ("nn-ratio", "nn-mutual")
+
+# ``auto``: the matcher of each descriptor family (nn-ratio or nn-mutual), and the words of a
+# source type name that make a 128-d float descriptor SIFT-like (any case, as substrings).
+auto_conf: dict = {"sift_like": "nn-ratio", "learned": "nn-mutual", "sift_names": ["sift"]}
 
 # The matcher keys of the mapping and localize confs (merged into their default_conf).
 matcher_conf: dict = {
-    "matcher": "nn-ratio",  # nn-ratio, nn-mutual, lightglue (aliked, disk), lighterglue (xfeat)
+    # auto (nn-ratio for SIFT-like descriptors, nn-mutual for learned ones), nn-ratio,
+    # nn-mutual, lightglue (aliked, disk), lighterglue (xfeat)
+    "matcher": "auto",
+    "auto": {**auto_conf, "sift_names": list(auto_conf["sift_names"])},
     "matching": dict(default_conf),  # nn-ratio's options
     "nn-mutual": {"min_similarity": 0.8},  # cosine similarity of unit descriptors
     "lightglue": dict(learned_lightglue.matcher_conf),
@@ -101,6 +113,59 @@ def match_mutual(d1: np.ndarray, d2: np.ndarray, min_similarity: float) -> np.nd
     return np.stack([i, nn[i]], 1).astype(np.int64)
 
 
+def descriptor_source(extractor: str) -> str:
+    """The source type name of a features file's extractor (:func:`placecam.features.
+    file_extractor`): ``sift`` for ``sift``, ``<descriptors>`` for
+    ``kapture:<keypoints>/<descriptors>``, ``<name>`` for ``hloc:<name>``."""
+    kind, _, rest = str(extractor).partition(":")
+    if not rest:
+        return kind
+    return rest.rsplit("/", 1)[-1] if kind == "kapture" else rest
+
+
+def descriptor_family(dtype, dim: int, source: str, sift_names=("sift",)) -> str:
+    """``sift-like`` for uint8 descriptors, or 128-d ones whose ``source`` type name contains
+    one of ``sift_names`` (any case: sift, RootSIFT, hloc's feats-sift); else ``learned``."""
+    if np.dtype(dtype) == np.uint8:
+        return "sift-like"
+    src = str(source).lower()
+    if int(dim) == 128 and any(str(n).lower() in src for n in sift_names):
+        return "sift-like"
+    return "learned"
+
+
+def check_auto_conf(auto: dict, where: str = "matcher") -> dict:
+    """The ``auto`` options merged over :data:`auto_conf` and checked (each family's matcher
+    is nn-ratio or nn-mutual; ``sift_names`` a list of words); ``where`` names the matcher
+    option (``localize.matcher``: errors name ``localize.auto.<key>``)."""
+    where = f"{where.removesuffix('.matcher')}.auto"
+    c = merge_conf(auto_conf, auto, where)
+    for fam in ("sift_like", "learned"):
+        if c[fam] not in NN_MATCHERS:
+            raise InputError(f"must be one of {', '.join(NN_MATCHERS)}, got {c[fam]!r}",
+                             f"{where}.{fam}")
+    names = c["sift_names"]
+    if isinstance(names, str) or not all(isinstance(n, str) and n for n in names):
+        raise InputError(f"must be a list of words, got {names!r}", f"{where}.sift_names")
+    return c
+
+
+def resolve_matcher(conf: dict, feats: dict, where: str = "matcher") -> str:
+    """The matcher ``conf["matcher"]`` names for these features: ``auto`` resolved by the
+    descriptors' family (:func:`descriptor_family` of their dtype, dimension and the
+    features' extractor), any other name as given."""
+    name = conf["matcher"]
+    if name != "auto":
+        return name
+    c = check_auto_conf(conf.get("auto", auto_conf), where)
+    d = np.asarray(feats["descriptors"])
+    if d.ndim != 2:
+        raise InputError(f"descriptors must be [N x D], got shape {d.shape}", where)
+    fam = descriptor_family(d.dtype, d.shape[1], descriptor_source(feats.get("extractor", "sift")),
+                            c["sift_names"])
+    return c["sift_like" if fam == "sift-like" else "learned"]
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0.0]])
 
@@ -144,7 +209,7 @@ def check_matcher(matcher: str, extractor: str | None, where: str = "matcher") -
     A learned matcher also needs the extra installed."""
     if matcher not in MATCHERS:
         raise InputError(f"unknown matcher {matcher!r}; known: {', '.join(MATCHERS)}", where)
-    if matcher in NN_MATCHERS:
+    if matcher in NN_MATCHERS or matcher == "auto":
         return
     ok = MATCHER_FEATURES[matcher]
     if extractor is not None and extractor not in ok:
@@ -156,28 +221,45 @@ def check_matcher(matcher: str, extractor: str | None, where: str = "matcher") -
     require(f"the {matcher} matcher", where)
 
 
+@dataclass
+class AutoPrepared:
+    """An image prepared by the ``auto`` matcher: the matcher its descriptors resolved to and
+    its unit descriptors."""
+
+    matcher: str
+    descriptors: np.ndarray
+
+
 class PairMatcher:
     """Matches pairs of images: :meth:`prepare` once per image, :meth:`match` per pair.
 
     ``conf`` is a merged mapping or localize conf (the keys of :data:`matcher_conf`);
-    ``extractor`` the features' extractor, checked against the matcher.
+    ``extractor`` the features' extractor, checked against the matcher. ``auto`` resolves per
+    image from its descriptors (:func:`resolve_matcher`); two images that resolve to different
+    matchers (descriptors of two families) cannot be matched.
     """
 
     def __init__(self, conf: dict, extractor: str, where: str = "matcher"):
         check_matcher(conf["matcher"], extractor, where)
-        self.name, self.extractor, self.conf = conf["matcher"], extractor, conf
-        if self.name == "nn-ratio":
-            self.nn_conf = conf["matching"]
-        elif self.name == "nn-mutual":
-            self.min_similarity = float(conf["nn-mutual"]["min_similarity"])
-        else:
+        self.name, self.extractor, self.conf, self.where = conf["matcher"], extractor, conf, where
+        self.resolved = None if self.name == "auto" else self.name  # auto: the last image's
+        self.nn_conf = conf["matching"]
+        self.min_similarity = float(conf["nn-mutual"]["min_similarity"])
+        if self.name == "auto":
+            check_auto_conf(conf.get("auto", auto_conf), where)
+        elif self.name not in NN_MATCHERS:
             from ..learned.base import device
 
             self.device = device(conf["device"], f"{where.rsplit('.', 1)[0]}.device")
 
     def prepare(self, feats: dict):
         """What :meth:`match` needs of one image's features (unit descriptors for the nn
-        matchers; keypoints, descriptors and image size as tensors for the learned ones)."""
+        matchers, with the resolved matcher for ``auto``; keypoints, descriptors and image
+        size as tensors for the learned ones)."""
+        if self.name == "auto":
+            self.resolved = resolve_matcher(self.conf, {**feats, "extractor": self.extractor},
+                                            self.where)
+            return AutoPrepared(self.resolved, normalize_descriptors(feats["descriptors"]))
         if self.name in NN_MATCHERS:
             return normalize_descriptors(feats["descriptors"])
         from ..learned.base import prepare
@@ -186,13 +268,23 @@ class PairMatcher:
 
     def match(self, a, b) -> np.ndarray:
         """Matches between two prepared images: [M x 2] int64 indices, sorted by the first."""
-        if self.name == "nn-ratio":
+        name = self.name
+        if name == "auto":
+            if a.matcher != b.matcher:
+                raise InputError(f"descriptors of two families cannot be matched ({a.matcher} "
+                                 f"for one image, {b.matcher} for the other)", self.where)
+            name, a, b = a.matcher, a.descriptors, b.descriptors
+        if name in NN_MATCHERS and a.shape[1] != b.shape[1]:
+            raise InputError(f"descriptors of dimension {a.shape[1]} and {b.shape[1]} cannot "
+                             "be matched: extract or import both images' features alike",
+                             self.where)
+        if name == "nn-ratio":
             return match_descriptors(a, b, self.nn_conf, normalized=True)
-        if self.name == "nn-mutual":
+        if name == "nn-mutual":
             return match_mutual(a, b, self.min_similarity)
         from .. import learned
 
-        return learned.match(a, b, self.name, self.extractor, self.conf)[0]
+        return learned.match(a, b, name, self.extractor, self.conf)[0]
 
 
 # This process's matchers and prepared map images, keyed with the process id (a forked
@@ -204,7 +296,8 @@ _PREPARED: OrderedDict[tuple, object] = OrderedDict()
 def pair_matcher(conf: dict, extractor: str, where: str = "matcher") -> PairMatcher:
     """This process's :class:`PairMatcher` for ``conf`` and ``extractor`` (made once)."""
     keys = ("matcher", "matching", "nn-mutual", "lightglue", "lighterglue", "device", "threads")
-    key = (os.getpid(), extractor, json.dumps({k: conf[k] for k in keys}, sort_keys=True))
+    c = {**{k: conf[k] for k in keys}, "auto": conf.get("auto", auto_conf)}
+    key = (os.getpid(), extractor, json.dumps(c, sort_keys=True))
     pm = _PAIR_MATCHERS.get(key)
     if pm is None:
         pm = _PAIR_MATCHERS[key] = PairMatcher(conf, extractor, where)

@@ -4,20 +4,37 @@ each with pycolmap's or PoseLib's LO-RANSAC + non-linear refinement.
 Every estimator returns an :class:`Estimate` whose ``pose`` is None on failure (no model,
 a non-finite pose, which PoseLib can return with few inliers, or fewer than
 ``min_num_inliers`` inliers). Seeds are fixed, so the same input gives the same output.
+
+Camera models: every model of :func:`placecam.data.dataset.camera_models` is used with its
+distortion. pycolmap implements them all. PoseLib 2.0.5 implements SIMPLE_PINHOLE, PINHOLE,
+SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE and FULL_OPENCV, and returns no pose, without a
+word, for the others. For those the keypoints are undistorted into rays through pycolmap and
+handed to PoseLib as pinhole views with the camera's focal lengths and principal point
+(:meth:`Camera.pinhole`; a wide camera's rim goes to tilted views of the same centre, solved
+as a generalized camera), so ``max_error_px`` stays a pixel threshold, measured in those
+undistorted views. Keypoints that pycolmap cannot unproject are left out (they count as
+outliers).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.dataset import Camera
+from ..data.dataset import Camera, camera_models
 from ..errors import InputError
 from ..utils.conf import merge_conf
 from ..utils.geometry import Pose, from_rigid3d, to_rigid3d
 
 ESTIMATORS = ("pycolmap", "poselib")
+
+# PoseLib's views of a camera model it lacks (see _poselib_views): the rays within
+# CENTRAL_VIEW_DEG of the optical axis stay in the camera's own pinhole view, the others go to
+# the nearest of four views whose axes are tilted by VIEW_TILT_DEG.
+CENTRAL_VIEW_DEG = 60.0  # 1 / cos^2: a pixel of noise stays under 4 in the view
+VIEW_TILT_DEG = 70.0
 
 default_conf: dict = {
     "estimator": "pycolmap",  # or "poselib" (see benchmarks/bench_localize.py)
@@ -70,6 +87,13 @@ def _colmap_ransac(conf: dict, opts) -> None:
     opts.random_seed = int(conf["seed"])
 
 
+def _colmap_inliers(ret: dict) -> int:
+    """The inliers of pycolmap's estimate: its inlier mask, which holds exactly the points within
+    ``max_error_px`` of the refined pose. (The generalized estimator's ``num_inliers`` falls
+    short of it: 94 % of the true inliers through perspective cameras, 75 % through fisheyes.)"""
+    return int(np.count_nonzero(ret["inlier_mask"]))
+
+
 def _fixed_intrinsics():
     """pycolmap's pose refinement with the camera's intrinsics held fixed."""
     import pycolmap
@@ -97,6 +121,70 @@ def _checked_pose(p: Pose) -> Pose | None:
     return p if np.isfinite(p.qvec).all() and np.isfinite(p.tvec).all() else None
 
 
+@functools.cache
+def poselib_implements(model: str) -> bool:
+    """Whether the installed PoseLib implements the COLMAP camera model ``model``."""
+    import poselib
+
+    n = camera_models()[model].num_params
+    return poselib.Camera(model, [1.0] * n, 2, 2).model_id >= 0
+
+
+def _view_rotations() -> list[np.ndarray]:
+    """view_from_cam of the central view and of the four views tilted by VIEW_TILT_DEG."""
+    c, s = np.cos(np.radians(VIEW_TILT_DEG)), np.sin(np.radians(VIEW_TILT_DEG))
+    ry = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])  # takes the axis (s, 0, c) to +z
+    rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])  # takes the axis (0, s, c) to +z
+    return [np.eye(3), ry, ry.T, rx, rx.T]
+
+
+def _poselib_views(p2: np.ndarray, p3: np.ndarray, camera: Camera,
+                   cam_from_rig: Pose) -> list[tuple[np.ndarray, np.ndarray, Pose, dict]]:
+    """PoseLib's input for one camera: (keypoints, points3D, view_from_rig, camera) per view.
+
+    One view, as is, where PoseLib implements the model. Else the keypoints' rays (pycolmap's
+    ``cam_ray_from_img``) in up to five pinhole views with the camera's focal lengths and
+    principal point: the camera's own for rays within CENTRAL_VIEW_DEG of the optical axis,
+    else the nearest of four views tilted by VIEW_TILT_DEG, so that no ray lies far from its
+    view's axis, where a pixel of noise would become many (a fisheye's rim near 90 degrees)."""
+    if poselib_implements(camera.model):
+        return [(p2, p3, cam_from_rig, camera.to_poselib())]
+    rays = camera.to_pycolmap().cam_ray_from_img(p2)
+    ok = np.isfinite(rays).all(axis=1)
+    rots = _view_rotations()
+    axes = np.array([R[2] for R in rots])  # each view's axis in the camera frame
+    view = np.argmax(rays @ axes.T, axis=1)
+    view[rays[:, 2] >= np.cos(np.radians(CENTRAL_VIEW_DEG))] = 0
+    pin = camera.pinhole()
+    f, c = pin.params[:2], pin.params[2:]
+    out = []
+    for k, R in enumerate(rots):
+        v = rays[ok & (view == k)] @ R.T
+        front = v[:, 2] > 1e-6
+        if front.any():
+            xy = v[front, :2] / v[front, 2:] * f + c
+            out.append((np.ascontiguousarray(xy), np.ascontiguousarray(p3[ok & (view == k)][front]),
+                        Pose.from_Rt(R, np.zeros(3)) * cam_from_rig, pin.to_poselib()))
+    return out
+
+
+def _poselib_estimate(views: list, conf: dict, generalized: bool) -> tuple[Pose | None, int]:
+    """PoseLib's pose (of the camera, or of the rig) from the views of :func:`_poselib_views`."""
+    import poselib
+
+    if not generalized and len(views) == 1 and np.allclose(views[0][2].matrix, np.eye(4)):
+        pose, info = poselib.estimate_absolute_pose(views[0][0], views[0][1], views[0][3],
+                                                    _poselib_ransac(conf), {})
+    else:
+        exts = [poselib.CameraPose() for _ in views]
+        for e, (_, _, r, _) in zip(exts, views, strict=True):
+            e.q, e.t = r.qvec, r.tvec
+        pose, info = poselib.estimate_generalized_absolute_pose(
+            [v[0] for v in views], [v[1] for v in views], exts, [v[3] for v in views],
+            _poselib_ransac(conf), {})
+    return _pose_or_none(pose.q, pose.t), int(info.get("num_inliers", 0))
+
+
 def estimate_pose(points2D: np.ndarray, points3D: np.ndarray, camera: Camera,
                   conf: dict | None = None) -> Estimate:
     """cam_from_world of one camera from ``points2D [N x 2]`` (pixels) and ``points3D [N x 3]``."""
@@ -115,13 +203,13 @@ def estimate_pose(points2D: np.ndarray, points3D: np.ndarray, camera: Camera,
                                                          _fixed_intrinsics())
         if ret is None:
             return _checked(None, 0, n, c)
-        return _checked(_from_rigid3d(ret["cam_from_world"]), int(ret["num_inliers"]), n, c)
+        return _checked(_from_rigid3d(ret["cam_from_world"]), _colmap_inliers(ret), n, c)
     if c["estimator"] == "poselib":
-        import poselib
-
-        pose, info = poselib.estimate_absolute_pose(p2, p3, camera.to_poselib(),
-                                                    _poselib_ransac(c), {})
-        return _checked(_pose_or_none(pose.q, pose.t), int(info.get("num_inliers", 0)), n, c)
+        views = _poselib_views(p2, p3, camera, Pose.identity())
+        m = sum(len(v[0]) for v in views)
+        if m < 4:
+            return Estimate(None, 0, n, f"{m} keypoints with a ray in front of the camera (need >= 4)")
+        return _checked(*_poselib_estimate(views, c, generalized=False), n, c)
     raise InputError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)", "pnp.estimator")
 
 
@@ -151,15 +239,12 @@ def estimate_generalized_pose(
             [cm.to_pycolmap(k + 1) for k, cm in enumerate(cams)], ransac, ref)
         if ret is None:
             return _checked(None, 0, n, c)
-        return _checked(_from_rigid3d(ret["rig_from_world"]), int(ret["num_inliers"]), n, c)
+        return _checked(_from_rigid3d(ret["rig_from_world"]), _colmap_inliers(ret), n, c)
     if c["estimator"] == "poselib":
-        import poselib
-
-        ransac = _poselib_ransac(c)
-        exts = [poselib.CameraPose() for _ in rigs]
-        for e, r in zip(exts, rigs, strict=True):
-            e.q, e.t = r.qvec, r.tvec
-        pose, info = poselib.estimate_generalized_absolute_pose(
-            p2, p3, exts, [cm.to_poselib() for cm in cams], ransac, {})
-        return _checked(_pose_or_none(pose.q, pose.t), int(info.get("num_inliers", 0)), n, c)
+        views = [v for a, b, r, cm in zip(p2, p3, rigs, cams, strict=True)
+                 for v in _poselib_views(a, b, cm, r)]
+        m = sum(len(v[0]) for v in views)
+        if m < 6:
+            return Estimate(None, 0, n, f"{m} keypoints with a ray in front of a camera (need >= 6)")
+        return _checked(*_poselib_estimate(views, c, generalized=True), n, c)
     raise InputError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)", "pnp.estimator")

@@ -147,7 +147,8 @@ def contrasting_frames(ev: Evaluation, n: int = 3) -> pd.DataFrame:
     pf = ev.per_frame
     dyn = pf[pf["policy"] == "dynamic"].set_index("timestamp")
     sta = pf[pf["policy"] == "static"].set_index("timestamp")
-    both = dyn.join(sta[["camera", "recalled_0", "t_err_m"]], rsuffix="_static", how="inner")
+    static = sta[["camera", "recalled_0", "t_err_m"]].add_suffix("_static")
+    both = dyn.join(static, how="inner")
     both = both[(both["place_id"] >= 0) & (both["camera"] != both["camera_static"])]
     cap = 1e3  # a failure counts as a 1 km error when ranking
     gap = (np.minimum(both["t_err_m_static"], cap) - np.minimum(both["t_err_m"], cap)).abs()

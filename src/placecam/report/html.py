@@ -32,7 +32,7 @@ tr.ours td{font-weight:600}td:first-child{white-space:nowrap}.wide{overflow-x:au
 details{margin:.5em 0}summary{cursor:pointer;color:#345}.best{background:#e6f2e6}.fail{color:#c00;font-weight:600}
 .note{color:#555;font-size:.9em}img{max-width:100%;border:1px solid #eee;margin:.4em 0}
 .kpi{display:inline-block;border:1px solid #ddd;border-radius:6px;padding:.5em 1em;margin:.3em;
-background:#fafafa}.kpi b{font-size:1.3em}
+background:#fafafa}.kpi b{font-size:1.3em}.oracle{color:#c00;font-weight:600}
 """
 
 # The paper's tightest tolerance (its Table I's first column), beside our first one.
@@ -143,6 +143,29 @@ def _findings(ev: Evaluation) -> str:
             s += (f" {what} fails {failed(pol)} with {recall(pol)}, localizing "
                   f"{per_frame(pol)} cameras per frame.")
     return s + "</p>"
+
+
+def _prior_note(exp: Path, names: list[str], main: str) -> str:
+    """Which coarse prior served each traverse's localization (its results' ``prior``); an
+    oracle prior (the ground truth, which no vehicle has) in red."""
+    parts = []
+    for name in names:
+        path = exp / "results" / f"{name}.parquet"
+        if not path.exists():
+            continue
+        cols = pd.read_parquet(path)
+        kinds = sorted(set(cols["prior"].dropna())) if "prior" in cols else []
+        text = ", ".join(kinds) or "unknown"
+        cls = ' class="oracle"' if "oracle" in kinds else ""
+        warn = " (ground-truth positions: no vehicle has them)" if "oracle" in kinds else ""
+        parts.append(f"<span{cls}>{html.escape(name)}: {html.escape(text)}{warn}</span>")
+    out = f'<p class="note">Coarse prior: {"; ".join(parts)}.</p>' if parts else ""
+    rec = exp / "eval" / main / "retrieval.csv"
+    if rec.exists():
+        out += ("<details><summary>Retrieval recall of the prior (a map image within 10 m / "
+                "25 m of the true position among the first k candidates)</summary>"
+                f"{_table(pd.read_csv(rec))}</details>")
+    return out
 
 
 def _place_phrase(selection: Selection) -> str:
@@ -288,7 +311,9 @@ def build_report(
     query_datasets = query_datasets or {}
     main_name = "query" if "query" in evaluations else next(iter(evaluations))
     ev = evaluations[main_name]
-    parts = [*_intro(title, selection), _findings(ev), _kpis(ev), *_table1_section(ev, main_name),
+    parts = [*_intro(title, selection), _findings(ev),
+             _prior_note(exp, ["training", *evaluations], main_name), _kpis(ev),
+             *_table1_section(ev, main_name),
              *_failures_section(ev),
              *_table2_sections(evaluations, main_name),
              *_figures_section(ev, selection, exp / "eval", query_datasets.get(main_name))]

@@ -18,6 +18,11 @@ vehicle would have to localize to follow them (their compute cost).
   tolerance, then smallest translation error): an upper bound of any single-camera policy.
 - ``oracle_place``: the best camera per place judged on the query itself (expected cost of the
   query errors): the upper bound of place-specific selection.
+
+A policy is **not applicable** to results that lack what it reads (:func:`not_applicable`):
+the query-time policies (and ``hybrid``'s fallback) need their statistic, which results
+imported from another localizer may not have (all NaN), and ``gpnp`` needs ``gpnp`` rows.
+Such a policy is reported, never scored: :func:`run_policies` leaves it out.
 """
 
 from __future__ import annotations
@@ -48,6 +53,10 @@ POLICY_NAMES = {
 }
 DEFAULT_POLICIES = list(POLICY_NAMES)
 NO_CHOICE = -1
+# The result statistic each policy reads to choose a camera at query time.
+POLICY_NEEDS = {"num3d": "num_matches_3d", "inliers": "num_inliers",
+                "inlier_ratio": "inlier_ratio", "hybrid": "num_inliers"}
+STAT_COLUMNS = ["num_matches_3d", "num_inliers", "inlier_ratio"]
 
 
 @dataclass
@@ -76,6 +85,8 @@ class QueryContext:
     place_idx: np.ndarray
     selection: Selection
     conf: PolicyConfig
+    # Whether the results give each statistic (and runtime_s) for at least one image.
+    known: dict[str, bool] = field(default_factory=dict)
 
     @property
     def n_available(self) -> np.ndarray:
@@ -91,7 +102,7 @@ def build_context(
     frames = frames.sort_values("timestamp").reset_index(drop=True)
     ts = frames["timestamp"].to_numpy()
     cams = selection.cameras
-    stat_cols = ["num_matches_3d", "num_inliers", "inlier_ratio"]
+    stat_cols = STAT_COLUMNS
     M = result_matrices(results, ts, cams, ["t_err_m", "r_err_deg", "runtime_s", *stat_cols], source)
     t_err, r_err = M["t_err_m"], M["r_err_deg"]
     available = ~np.isnan(t_err)
@@ -102,13 +113,15 @@ def build_context(
     has_gpnp = g["camera"].notna().to_numpy()
     prior = frames[["prior_x", "prior_y", "prior_z"]].to_numpy(float)
     place_idx = selection.assign(prior)
+    known = {c: bool(np.isfinite(M[c]).any()) for c in [*stat_cols, "runtime_s"]}
+    known["runtime_s"] |= bool(np.isfinite(g["runtime_s"].to_numpy(float)).any())
     return QueryContext(
         cameras=cams, timestamps=ts, t_err=t_err, r_err=r_err, stats=stats, available=available,
         runtime=runtime,
         gpnp_t_err=np.where(has_gpnp, g["t_err_m"].to_numpy(float), np.inf),
         gpnp_r_err=np.where(has_gpnp, g["r_err_deg"].to_numpy(float), np.inf),
         gpnp_runtime=np.nan_to_num(g["runtime_s"].to_numpy(float), nan=0.0),
-        has_gpnp=has_gpnp, place_idx=place_idx, selection=selection, conf=conf,
+        has_gpnp=has_gpnp, place_idx=place_idx, selection=selection, conf=conf, known=known,
     )
 
 
@@ -248,10 +261,25 @@ POLICIES: dict[str, Callable[[QueryContext], Choice]] = {
 }
 
 
+def not_applicable(ctx: QueryContext, names: list[str] | None = None) -> dict[str, str]:
+    """Why each named policy (default: all) cannot be scored on these results; a policy that
+    can is not in the dict. A statistic is missing when no image of the results has it."""
+    out = {}
+    for n in names or DEFAULT_POLICIES:
+        stat = POLICY_NEEDS.get(n)
+        if stat is not None and not ctx.known.get(stat, True):
+            out[n] = f"the results have no {stat} (all NaN, as in results imported from another localizer)"
+        elif n == "gpnp" and not ctx.has_gpnp.any():
+            out[n] = "the results have no multi-camera (gpnp) rows"
+    return out
+
+
 def run_policies(ctx: QueryContext, names: list[str] | None = None) -> dict[str, Choice]:
-    """Apply each named policy (default: all) to the query context."""
+    """Apply each named policy (default: all) to the query context; a policy that is not
+    applicable (:func:`not_applicable`) is left out of the result, never scored."""
     names = names or DEFAULT_POLICIES
     unknown = [n for n in names if n not in POLICIES]
     if unknown:
         raise InputError(f"unknown policies {unknown}; known: {', '.join(POLICIES)}", "policies")
-    return {n: POLICIES[n](ctx) for n in names}
+    skip = not_applicable(ctx, names)
+    return {n: POLICIES[n](ctx) for n in names if n not in skip}

@@ -491,14 +491,16 @@ def build_selection(
 def learn_selection(
     results: str | Path, frames: str | Path, out_dir: str | Path, logs: str | Path | None = None,
     conf: SelectionConfig | None = None, cameras: list[str] | None = None,
+    time_tolerance_us: int = 0,
 ) -> tuple[Selection, tuple[Path, Path]]:
-    """The select stage: training results + training frames -> ``selection.{parquet,json}``."""
+    """The select stage: training results + training frames -> ``selection.{parquet,json}``
+    (``time_tolerance_us``: a kapture folder's images grouped into frames as localized)."""
     from ..data.frames import read_frames
     from ..data.results import read_results
     from .places import read_logs
 
     res = read_results(results, require_errors=True, cameras=cameras)
-    fr = read_frames(frames)
+    fr = read_frames(frames, time_tolerance_us)
     lg = read_logs(logs) if logs else None
     sel = build_selection(res, fr, cameras=cameras, conf=conf or SelectionConfig(), logs=lg,
                           source=str(results))

@@ -164,12 +164,18 @@ class FramePool:
 
     RETRIES = 2
 
-    def __init__(self, setup: RenderSetup, workers: int):
+    def __init__(self, setup: RenderSetup, workers: int, executor: str | None = None,
+                 scheduler: str | None = None):
+        from ..utils.executor import executor_spec
+
         self.setup = setup
         self.workers = max(1, int(workers))
+        self.spec = executor_spec(executor, scheduler, self.workers)
         self.local: FrameRenderer | None = None
         self.pool = None
-        if self.workers == 1:
+        if self.spec.kind == "dask":
+            pass  # a cluster per render() call: Dask replaces a worker that dies
+        elif self.workers == 1:
             self.local = FrameRenderer(setup)
         else:
             self._start()
@@ -192,6 +198,9 @@ class FramePool:
         for c in CAMERA_NAMES:
             (root / c).mkdir(parents=True, exist_ok=True)
         blocks = [todo[k : k + FRAMES_PER_TASK] for k in range(0, len(todo), FRAMES_PER_TASK)]
+        if self.spec.kind == "dask":
+            self._run_dask(name, blocks, root, on_done)
+            return
         if self.local is not None:
             for b in blocks:
                 n = self.local.render_frames(name, b, root)
@@ -233,6 +242,19 @@ class FramePool:
                 if nxt is not None:
                     running.add(self.pool.submit(_render_in_worker, name, nxt, root))
 
+    def _run_dask(self, name, blocks, root, on_done) -> None:
+        """The blocks as Dask tasks, each worker holding one renderer (a worker plugin)."""
+        from ..utils.executor import Task, WorkerSetup, open_executor
+
+        setup = WorkerSetup("render", FrameRenderer, (self.setup,), close="release")
+        threads = max(1, default_workers() // self.workers)
+        tasks = [Task(name=f"{name} frames {b[0]}-{b[-1]}", fn=_render_block,
+                      args=(name, b, root), path=str(root)) for b in blocks]
+        with open_executor(self.spec, setup, env={"LP_NUM_THREADS": str(threads)}) as ex:
+            for _, n in ex.completed(tasks):
+                if on_done is not None:
+                    on_done(n)
+
     def close(self) -> None:
         if self.local is not None:
             self.local.release()
@@ -259,6 +281,11 @@ def _init_worker(setup: RenderSetup) -> None:
         _WORKER = FrameRenderer(setup)
     except Exception as exc:  # e.g. no EGL: raised again, with its message, by the first task
         _WORKER_ERROR = exc
+
+
+def _render_block(renderer: FrameRenderer, name: str, frames: list[int], root: Path) -> int:
+    """A Dask worker's block of frames, with its renderer."""
+    return renderer.render_frames(name, frames, root)
 
 
 def _render_in_worker(name: str, frames: list[int], root: Path) -> int:

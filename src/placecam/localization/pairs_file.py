@@ -1,0 +1,80 @@
+"""Pairs files a user brings as the coarse prior: query image -> map images, best first.
+
+Two layouts are read, told apart by their separator:
+
+* hloc's (``pairs-query-netvlad10.txt``): ``query_name db_name`` per line, space separated,
+  most similar first;
+* kapture-localization's pairsfile (``kapture_compute_image_pairs.py``):
+  ``query_image, map_image, score`` per line (``#`` comments), comma separated; the score
+  orders the pairs of a query (highest first).
+
+Names are image paths relative to each dataset's ``sensors/records_data`` (as both tools write
+them). Every name is checked against the query and the map before any localization starts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import InputError
+
+
+def read_pairs(path: str | Path) -> dict[str, list[tuple[str, float]]]:
+    """``query name -> [(map name, score), ...]`` best first; hloc pairs get the score
+    ``1 / (1 + rank)``. Malformed lines are errors naming the file and the line."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"could not read the pairs file: {exc}", path) from exc
+    out: dict[str, list[tuple[str, float]]] = {}
+    seen: set[tuple[str, str]] = set()
+    for n, line in enumerate(lines, 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        q, m, score = _pair(line, path, n)
+        if (q, m) in seen:
+            continue
+        seen.add((q, m))
+        out.setdefault(q, []).append((m, score if score is not None else None))
+    if not out:
+        raise InputError("the pairs file holds no pairs", path)
+    for q, lst in out.items():
+        if all(s is None for _, s in lst):
+            out[q] = [(m, 1.0 / (1 + r)) for r, (m, _) in enumerate(lst)]
+        else:
+            out[q] = sorted(((m, float(s)) for m, s in lst), key=lambda t: -t[1])
+    return out
+
+
+def _pair(line: str, path: Path, n: int) -> tuple[str, str, float | None]:
+    if "," in line:
+        row = [v.strip() for v in line.split(",")]
+        if len(row) not in (2, 3) or not all(row[:2]):
+            raise InputError(f"expected 'query_image, map_image[, score]', got {len(row)} fields",
+                             path, f"line {n}")
+        if len(row) == 2:
+            return row[0], row[1], None
+        try:
+            return row[0], row[1], float(row[2])
+        except ValueError:
+            raise InputError(f"score {row[2]!r} is not a number", path, f"line {n}") from None
+    row = line.split()
+    if len(row) != 2:
+        raise InputError(f"expected 'query_name db_name' (hloc) or 'query_image, map_image, "
+                         f"score' (kapture), got {len(row)} fields", path, f"line {n}")
+    return row[0], row[1], None
+
+
+def check_pairs(pairs: dict[str, list[tuple[str, float]]], query_names: set[str],
+                map_names: set[str], path: Path) -> None:
+    """Every query name of the pairs is a query image and every map name a map image."""
+    for what, names, known in (
+            ("query images", set(pairs), query_names),
+            ("map images", {m for lst in pairs.values() for m, _ in lst}, map_names)):
+        missing = sorted(names - known)
+        if missing:
+            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+            raise InputError(f"{len(missing)} {what} named here are not in the "
+                             f"{'query' if what.startswith('query') else 'maps'}: "
+                             f"{', '.join(missing[:3])}{more}", path)
