@@ -15,7 +15,8 @@ command line and a notebook run the same code::
     sel = api.select(results=train.path, frames=data.traverses["training"], out="exp")
     ...
 
-``update`` (fleet learning) is reserved for the statistics store.
+``update`` (fleet learning) folds one more traverse into a statistics store, and
+``select(store=...)`` learns the selection from every traverse in it (docs/selection.md).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
@@ -30,6 +32,9 @@ from .config import ExperimentConfig
 from .errors import InputError
 from .evaluate import EvalConfig, Evaluation
 from .selection.table import Selection, SelectionConfig
+
+if TYPE_CHECKING:
+    from .selection.store import UpdateReport
 
 
 @dataclass
@@ -74,6 +79,14 @@ class SelectResult:
 
     paths: dict[str, Path]
     selection: Selection
+
+
+@dataclass
+class UpdateResult:
+    """``update``: what folding one traverse into the statistics store did."""
+
+    paths: dict[str, Path]
+    report: UpdateReport
 
 
 @dataclass
@@ -265,18 +278,54 @@ def import_results(*, source: str | Path, query: str | Path, out: str | Path, ki
     return LocalizeResult({"results": Path(out)}, Path(out), df)
 
 
-def select(*, results: str | Path, frames: str | Path, out: str | Path,
-           logs: str | Path | None = None, conf: SelectionConfig | None = None,
-           cameras: list[str] | None = None, time_tolerance_us: int = 0) -> SelectResult:
+def select(*, out: str | Path, results: str | Path | None = None,
+           frames: str | Path | None = None, logs: str | Path | None = None,
+           conf: SelectionConfig | None = None, cameras: list[str] | None = None,
+           time_tolerance_us: int = 0, store: str | Path | None = None,
+           route: str | None = None, half_life_days: float | None = None,
+           half_life_traverses: float | None = None) -> SelectResult:
     """Training results + training frames -> ``selection.parquet`` and ``selection.json``.
 
     ``time_tolerance_us``: a kapture ``frames`` folder's images grouped into frames as the
-    localization grouped them (its ``localize.time_tolerance_us``)."""
+    localization grouped them (its ``localize.time_tolerance_us``). ``store``: learn from
+    every traverse of a statistics store instead (its ``route``; recency weighting with
+    ``half_life_days`` or ``half_life_traverses``, none by default: the paper's)."""
     from .selection.table import learn_selection
 
+    if store is not None:
+        from .selection.store import select_from_store
+
+        if results is not None or frames is not None or logs is not None or cameras:
+            raise InputError("give a store, or results and frames (and logs, cameras), not both",
+                             "select")
+        sel = select_from_store(store, out, conf, route=route, half_life_days=half_life_days,
+                                half_life_traverses=half_life_traverses)
+        out = Path(out)
+        return SelectResult({"parquet": out / "selection.parquet",
+                             "json": out / "selection.json"}, sel)
+    if results is None or frames is None:
+        raise InputError("give the training results and frames, or a store", "select")
+    if half_life_days is not None or half_life_traverses is not None or route is not None:
+        raise InputError("a half-life or a route applies to a store: give one", "select")
     sel, (pq, js) = learn_selection(results, frames, out, logs=logs, conf=conf, cameras=cameras,
                                     time_tolerance_us=time_tolerance_us)
     return SelectResult({"parquet": pq, "json": js}, sel)
+
+
+def update(*, store: str | Path, results: str | Path, frames: str | Path,
+           traverse_id: str | None = None, route: str = "route",
+           logs: str | Path | None = None, conf: SelectionConfig | None = None,
+           time_tolerance_us: int = 0) -> UpdateResult:
+    """Fold one traverse's results + frames into the statistics ``store`` (a no-op when the
+    same traverse id and content are there). The first traverse of a ``route`` fixes its
+    places (``conf.places``) and slices (``logs``)."""
+    from .selection.store import update_store
+
+    rep = update_store(store, results, frames, traverse_id=traverse_id, route=route,
+                       selection_conf=conf, logs=logs, time_tolerance_us=time_tolerance_us)
+    root = Path(store) / f"route={rep.route}"
+    return UpdateResult({"manifest": root / "store.json",
+                         "partition": root / f"traverse={rep.traverse_id}"}, rep)
 
 
 def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, out: str | Path,

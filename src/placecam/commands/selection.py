@@ -30,15 +30,23 @@ EVALUATE_FLAGS = {"evaluate.policies": "--policies", "evaluate.seed": "--policy-
 def register(app: typer.Typer) -> None:
     """Add ``select`` and ``evaluate`` to the app."""
     app.command("select")(select_cmd)
+    app.command("update")(update_cmd)
     app.command("evaluate")(evaluate_cmd)
 
 
 def select_cmd(
-    results: Path = typer.Option(..., help="Training results table (.parquet or .csv)."),
-    frames: Path = typer.Option(..., help="Training kapture dataset folder, or a frames table "
+    results: Path = typer.Option(None, help="Training results table (.parquet or .csv)."),
+    frames: Path = typer.Option(None, help="Training kapture dataset folder, or a frames table "
                                 "(timestamp, x, y, z) with the ground-truth positions."),
     out: Path = typer.Option(..., "--out", "-o",
                              help="Output folder for selection.parquet and selection.json."),
+    store: Path = typer.Option(None, help="Learn from every traverse of this statistics store "
+                               "(`placecam update`) instead of --results/--frames."),
+    route: str = typer.Option(None, help="The store's route (when it holds several)."),
+    half_life_days: float = typer.Option(None, help="With --store: recency weighting, a "
+                                         "sample's weight halves every this many days."),
+    half_life_traverses: float = typer.Option(None, help="With --store: a sample's weight "
+                                              "halves every this many traverses."),
     logs: Path = typer.Option(None, help="logs.csv (log, env, s_start_m, s_end_m) grouping the route into logs."),
     method: str = typer.Option("mc", help="Expected cost: 'mc' (the paper's Monte Carlo) or 'exact'."),
     p: float = typer.Option(2.0, help="Cost exponent p of c(x) = min(x, x_max)^p."),
@@ -56,26 +64,33 @@ def select_cmd(
     time_tolerance_us: int = _TIME_TOLERANCE,
     seed_old: int = hidden("--seed"),
 ) -> None:
-    """Learn the place -> camera table from a training traverse's localization results."""
+    """Learn the place -> camera table from a training traverse's localization results (or
+    from every traverse of a statistics store)."""
     from .. import api
+    from ..errors import InputError
     from ..selection.cost import CostConfig
-    from ..selection.places import PlaceConfig
     from ..selection.table import SelectionConfig
 
     seed = deprecated(cost_seed, seed_old, "--cost-seed", "--seed") or 0
-    frames_mode = place_mode == "frames"
     with flag_names(SELECT_FLAGS):
-        pconf = PlaceConfig(length_m=place_length, stride_m=place_stride, mode=place_mode,
-                            length_frames=int(place_length) if frames_mode else 40,
-                            stride_frames=int(place_stride) if frames_mode else 10,
-                            slice_m=slice_m, max_offroute_m=max_offroute_m)
+        pconf = _place_conf(place_mode, place_length, place_stride, slice_m, max_offroute_m)
         cconf = CostConfig(p=p, x_max=x_max, bandwidth=bandwidth, n_samples=n_samples,
                            method=method, seed=seed)
         sconf = SelectionConfig(places=pconf, cost=cconf, min_samples=min_samples)
     positive(time_tolerance_us, "--time-tolerance-us", integer=True, allow_zero=True)
-    r = api.select(results=results, frames=frames, out=out_dir(out), logs=logs,
-                   conf=sconf,
-                   cameras=names(cameras, "--cameras"), time_tolerance_us=time_tolerance_us)
+    if store is None and (results is None or frames is None):
+        raise InputError("give --results and --frames, or --store", "select")
+    if store is None:
+        r = api.select(results=results, frames=frames, out=out_dir(out), logs=logs, conf=sconf,
+                       cameras=names(cameras, "--cameras"), time_tolerance_us=time_tolerance_us,
+                       route=route, half_life_days=half_life_days,
+                       half_life_traverses=half_life_traverses)
+    else:
+        if results is not None or frames is not None or logs is not None or cameras:
+            raise InputError("--store learns from the store: leave out --results, --frames, "
+                             "--logs and --cameras", "select")
+        r = api.select(store=store, out=out_dir(out), conf=sconf, route=route,
+                       half_life_days=half_life_days, half_life_traverses=half_life_traverses)
     sel = r.selection
     t = sel.table
     typer.echo(f"{len(t)} places over {sel.places.route.length_m:.0f} m, "
@@ -84,6 +99,58 @@ def select_cmd(
     typer.echo("chosen: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
     typer.echo("static camera per slice: " + ", ".join(
         f"{k}:{v}" for k, v in sel.static_by_slice.items()))
+    for pth in r.paths.values():
+        typer.echo(f"wrote {pth}")
+
+
+def _place_conf(place_mode: str, place_length: float, place_stride: float, slice_m: float,
+                max_offroute_m: float):
+    from ..selection.places import PlaceConfig
+
+    frames_mode = place_mode == "frames"
+    return PlaceConfig(length_m=place_length, stride_m=place_stride, mode=place_mode,
+                       length_frames=int(place_length) if frames_mode else 40,
+                       stride_frames=int(place_stride) if frames_mode else 10,
+                       slice_m=slice_m, max_offroute_m=max_offroute_m)
+
+
+def update_cmd(
+    store: Path = typer.Option(..., help="The statistics store folder (created if absent)."),
+    results: Path = typer.Option(..., help="The traverse's results table (.parquet or .csv)."),
+    frames: Path = typer.Option(..., help="The traverse's kapture dataset folder, or a frames "
+                                "table (timestamp, x, y, z) with the ground-truth positions."),
+    traverse_id: str = typer.Option(None, help="The traverse's id in the store (default: the "
+                                    "results' traverse column)."),
+    route: str = typer.Option("route", help="The store's route this traverse drove."),
+    logs: Path = typer.Option(None, help="logs.csv of the route (its first traverse only)."),
+    place_mode: str = typer.Option("distance", help="'distance' or 'frames' (first traverse)."),
+    place_length: float = typer.Option(40.0, help="Place length (first traverse)."),
+    place_stride: float = typer.Option(10.0, help="Place stride (first traverse)."),
+    slice_m: float = typer.Option(1000.0, help="Slice length in metres (first traverse)."),
+    max_offroute_m: float = typer.Option(30.0, help="Frames farther than this from the "
+                                         "store's route are left out."),
+    time_tolerance_us: int = _TIME_TOLERANCE,
+) -> None:
+    """Fold one more traverse into the per-place statistics store (fleet learning)."""
+    from .. import api
+    from ..selection.table import SelectionConfig
+
+    with flag_names(SELECT_FLAGS):
+        sconf = SelectionConfig(places=_place_conf(place_mode, place_length, place_stride,
+                                                   slice_m, max_offroute_m))
+    positive(time_tolerance_us, "--time-tolerance-us", integer=True, allow_zero=True)
+    r = api.update(store=store, results=results, frames=frames, traverse_id=traverse_id,
+                   route=route, logs=logs, conf=sconf, time_tolerance_us=time_tolerance_us)
+    rep = r.report
+    if rep.status == "unchanged":
+        typer.echo(f"traverse {rep.traverse_id} is already in the store (content {rep.content}): "
+                   "nothing to do")
+        return
+    typer.echo(f"folded traverse {rep.traverse_id} into route {rep.route}: {rep.n_frames_on_route}"
+               f" of {rep.n_frames} frames on the route, {rep.n_rows} rows"
+               + (", a new route" if rep.created else "")
+               + (f", new arms {', '.join(rep.new_arms)}" if rep.new_arms else "")
+               + (" (older than the store's newest traverse)" if rep.older_than_newest else ""))
     for pth in r.paths.values():
         typer.echo(f"wrote {pth}")
 

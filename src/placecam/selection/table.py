@@ -425,15 +425,26 @@ def _argmin_eligible(cost: np.ndarray, n: np.ndarray, min_samples: int) -> np.nd
     return best
 
 
-def build_selection(
-    train_results: pd.DataFrame,
-    train_frames: pd.DataFrame,
-    cameras: list[str] | None = None,
-    conf: SelectionConfig | None = None,
-    logs: pd.DataFrame | None = None,
+@dataclass
+class TrainingLayout:
+    """A training traverse cut as the selection cuts it: its cameras, the route through its
+    ground truth with the places and slices on it, and its errors [F x C] per frame (in
+    timestamp order, arc length ``s`` along the route)."""
+
+    cameras: list[str]
+    places: Places
+    segmentation: Segmentation
+    errors: np.ndarray
+    s: np.ndarray
+    timestamps: np.ndarray
+
+
+def training_layout(
+    train_results: pd.DataFrame, train_frames: pd.DataFrame, cameras: list[str] | None = None,
+    conf: SelectionConfig | None = None, logs: pd.DataFrame | None = None,
     source: str = "<training>",
-) -> Selection:
-    """Learn the per-place camera from training results and the training frames' poses."""
+) -> TrainingLayout:
+    """The route, places, slices and error matrix of a training traverse."""
     conf = conf or SelectionConfig()
     if cameras is None:
         cameras = sorted(set(train_results["camera"]) - {GPNP})
@@ -444,29 +455,33 @@ def build_selection(
     places = make_places(route, conf.places, source)
     ts = frames["timestamp"].to_numpy()
     E = error_matrix(train_results, ts, cameras, source)
-    s = route.s
-    lo, hi = places.members(s)
-    samples = gather_windows(E, lo, hi)
-    n = (~np.isnan(samples)).sum(axis=2)
-    cost = expected_cost(samples, conf.cost)
-
     seg = make_segmentation(route.length_m, logs, conf.places.slice_m)
-    place_slice = seg.slice_of(places.centre_s)
-    place_slice = np.where(place_slice < 0, 0, place_slice)
-    # Static cameras: lowest expected cost over each whole training slice, and the whole route.
+    return TrainingLayout(list(cameras), places, seg, E, route.s, ts)
+
+
+def slice_members(seg: Segmentation, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For sorted arc lengths ``s``: index range [lo, hi) of each slice's frames."""
     st = seg.slices["s_start_m"].to_numpy()
     en = seg.slices["s_end_m"].to_numpy()
-    slo = np.searchsorted(s, st - 1e-9, side="left")
-    shi = np.searchsorted(s, en + 1e-9, side="right")
-    win = gather_windows(E, slo, shi)
-    win_best = _argmin_eligible(expected_cost(win, conf.cost), (~np.isnan(win)).sum(axis=2), 1)
+    return np.searchsorted(s, st - 1e-9, side="left"), np.searchsorted(s, en + 1e-9, side="right")
+
+
+def choose_selection(
+    cameras: list[str], places: Places, seg: Segmentation, conf: SelectionConfig,
+    place_cost: np.ndarray, place_n: np.ndarray, slice_cost: np.ndarray, slice_n: np.ndarray,
+    route_cost: np.ndarray, route_n: np.ndarray,
+) -> Selection:
+    """The selection from expected costs and sample counts per window and camera: places
+    [P x C], slices [L x C] (their static cameras) and the whole route [C] (its static camera)."""
+    place_slice = seg.slice_of(places.centre_s)
+    place_slice = np.where(place_slice < 0, 0, place_slice)
+    win_best = _argmin_eligible(slice_cost, slice_n, 1)
     win_best = np.where(win_best < 0, 0, win_best)
-    whole = E.T[None]  # the whole route as one window [1 x C x F]
-    g = _argmin_eligible(expected_cost(whole, conf.cost), (~np.isnan(whole)).sum(axis=2), 1)[0]
+    g = _argmin_eligible(np.asarray(route_cost)[None], np.asarray(route_n)[None], 1)[0]
     global_static = cameras[max(int(g), 0)]
     static_by_slice = {int(i): cameras[int(b)] for i, b in zip(seg.slices["slice_id"], win_best)}
 
-    best = _argmin_eligible(cost, n, conf.min_samples)
+    best = _argmin_eligible(place_cost, place_n, conf.min_samples)
     fallback = best < 0
     chosen = np.array(
         [cameras[b] if b >= 0 else static_by_slice[int(sl)] for b, sl in zip(best, place_slice)],
@@ -480,12 +495,37 @@ def build_selection(
         "slice_id": place_slice,
     })
     for j, c in enumerate(cameras):
-        table[f"n_samples_{c}"] = n[:, j]
+        table[f"n_samples_{c}"] = place_n[:, j]
     for j, c in enumerate(cameras):
-        table[f"cost_{c}"] = cost[:, j]
+        table[f"cost_{c}"] = place_cost[:, j]
     table["chosen_camera"] = chosen
     table["fallback"] = fallback
     return Selection(list(cameras), table, places, seg, static_by_slice, global_static, conf)
+
+
+def build_selection(
+    train_results: pd.DataFrame,
+    train_frames: pd.DataFrame,
+    cameras: list[str] | None = None,
+    conf: SelectionConfig | None = None,
+    logs: pd.DataFrame | None = None,
+    source: str = "<training>",
+) -> Selection:
+    """Learn the per-place camera from training results and the training frames' poses."""
+    conf = conf or SelectionConfig()
+    lay = training_layout(train_results, train_frames, cameras, conf, logs, source)
+    E = lay.errors
+    lo, hi = lay.places.members(lay.s)
+    samples = gather_windows(E, lo, hi)
+    # Static cameras: lowest expected cost over each whole training slice, and the whole route.
+    win = gather_windows(E, *slice_members(lay.segmentation, lay.s))
+    whole = E.T[None]  # the whole route as one window [1 x C x F]
+    return choose_selection(
+        lay.cameras, lay.places, lay.segmentation, conf,
+        expected_cost(samples, conf.cost), (~np.isnan(samples)).sum(axis=2),
+        expected_cost(win, conf.cost), (~np.isnan(win)).sum(axis=2),
+        expected_cost(whole, conf.cost)[0], (~np.isnan(whole)).sum(axis=2)[0],
+    )
 
 
 def learn_selection(

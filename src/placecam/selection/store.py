@@ -1,0 +1,423 @@
+"""The per-place statistics store: fleet learning over many traverses of one route.
+
+A store is a folder of partitioned parquet (a pyarrow dataset, hive partitions
+``route=<R>/traverse=<T>``): one row per window, arm (camera) and traverse, with the
+translation-error samples of that window (a list column, in frame order), their capture times
+(microseconds) and the traverse id. Windows are the selection's: places (``kind`` 0), slices
+(1, for the slice-static cameras) and the whole route (2, for the route-static camera).
+
+The route, its places and slices are fixed by the first traverse folded into a route (cut as
+:func:`placecam.selection.table.build_selection` cuts them); a later traverse's frames are
+projected onto that route and join the windows their arc length falls in (frames farther than
+``max_offroute_m`` are left out). ``route=<R>/store.json`` is the manifest: the route, the
+place configuration, the slices, the arms and each traverse's id, content key and time span.
+A traverse is in the store once the manifest names it; folding the same traverse (id and
+content) again changes nothing.
+
+:func:`select_from_store` costs blocks of places at a time, each read from every traverse
+partition with a filter, so memory is bounded by the samples of one block of places (the
+whole-route window, for the route-static camera, is the one window read in full). Recency
+weighting gives each sample the weight ``0.5 ** (age / half_life)``: age in days from its
+capture time to the store's newest capture, or in traverses (0 for the newest traverse, by
+time, not by the order of folding). No half-life is the paper's unweighted KDE, and then the
+selection of a one-traverse store is bit-identical to ``learn_selection`` on that traverse.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+
+from ..data.frames import read_frames, sorted_with_ground_truth
+from ..data.results import GPNP, read_results
+from ..errors import InputError
+from ..utils.fileio import read_json, write_json
+from .cost import expected_cost
+from .places import PlaceConfig, Places, Route, Segmentation, make_places, read_logs
+from .table import (
+    Selection,
+    SelectionConfig,
+    choose_selection,
+    gather_windows,
+    result_matrices,
+    slice_members,
+    training_layout,
+)
+
+FORMAT = "placecam.store/1"
+MANIFEST = "store.json"
+PLACE, SLICE, ROUTE = 0, 1, 2
+US_PER_DAY = 86_400e6
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+SCHEMA = pa.schema([
+    ("kind", pa.int8()), ("window", pa.int32()), ("arm", pa.string()),
+    ("t_err_m", pa.list_(pa.float64())), ("capture_us", pa.list_(pa.int64())),
+    ("traverse_id", pa.string()),
+])
+
+
+@dataclass
+class UpdateReport:
+    """What folding one traverse in did: ``status`` "added" or "unchanged" (already there)."""
+
+    store: Path
+    route: str
+    traverse_id: str
+    status: str
+    content: str
+    n_frames: int
+    n_frames_on_route: int
+    n_rows: int
+    new_arms: list[str]
+    older_than_newest: bool
+    created: bool
+
+
+def _check_name(v: str, what: str) -> str:
+    if not isinstance(v, str) or not _NAME.match(v):
+        raise InputError(f"{what} {v!r} must be 1-128 letters, digits, '.', '_' or '-' "
+                         "(it names a partition folder)", what)
+    return v
+
+
+def _inputs(results, frames, time_tolerance_us: int) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    """The results and frames tables (read from files, or given), checked."""
+    src = str(results) if not isinstance(results, pd.DataFrame) else "<results>"
+    res = results if isinstance(results, pd.DataFrame) else read_results(results, True)
+    fr = frames if isinstance(frames, pd.DataFrame) else read_frames(frames, time_tolerance_us)
+    dup = fr.duplicated("timestamp").to_numpy()
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        raise InputError(f"duplicate timestamp {fr['timestamp'].iloc[i]} in the frames",
+                         str(frames) if not isinstance(frames, pd.DataFrame) else "<frames>",
+                         f"row {i}")
+    single = res[res["camera"] != GPNP]
+    dup = single.duplicated(["timestamp", "camera"]).to_numpy()
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        r = single.iloc[i]
+        raise InputError(f"duplicate timestamp {r['timestamp']} for camera {r['camera']!r}: one "
+                         "result per frame and camera", src, f"row {single.index[i]}")
+    return res, fr, src
+
+
+def content_key(results: pd.DataFrame, frames: pd.DataFrame) -> str:
+    """A digest of what the store keeps of a traverse: each single-camera row's timestamp,
+    camera and translation error, and each frame's timestamp and ground-truth position."""
+    r = results[results["camera"] != GPNP].sort_values(["timestamp", "camera"], kind="stable")
+    f = frames.sort_values("timestamp", kind="stable")
+    h = hashlib.sha256()
+    h.update(r["timestamp"].to_numpy(np.int64).tobytes())
+    h.update("\0".join(r["camera"].astype(str)).encode())
+    h.update(r["t_err_m"].to_numpy(np.float64).tobytes())
+    h.update(f["timestamp"].to_numpy(np.int64).tobytes())
+    h.update(np.ascontiguousarray(f[["x", "y", "z"]].to_numpy(np.float64)).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _rows(E: np.ndarray, ts: np.ndarray, kind: int, lo: np.ndarray, hi: np.ndarray,
+          arms: list[str], tid: str) -> pa.Table:
+    """One row per window and arm with samples: the non-NaN errors of frames lo..hi-1."""
+    win = gather_windows(E, lo, hi)  # W x C x S
+    T = gather_windows(np.broadcast_to(ts[:, None].astype(np.float64), E.shape), lo, hi)
+    valid = ~np.isnan(win)
+    n = valid.sum(axis=2).ravel()
+    keep = n > 0
+    offsets = np.concatenate([[0], np.cumsum(n[keep])]).astype(np.int32)
+    w_idx, c_idx = np.divmod(np.flatnonzero(keep), len(arms))
+    vals = pa.array(win[valid], pa.float64())
+    caps = pa.array(T[valid].astype(np.int64), pa.int64())
+    m = int(keep.sum())
+    return pa.table({
+        "kind": pa.array(np.full(m, kind, np.int8)), "window": pa.array(w_idx.astype(np.int32)),
+        "arm": pa.array(np.asarray(arms, dtype=object)[c_idx], pa.string()),
+        "t_err_m": pa.ListArray.from_arrays(pa.array(offsets), vals),
+        "capture_us": pa.ListArray.from_arrays(pa.array(offsets), caps),
+        "traverse_id": pa.array(np.full(m, tid, dtype=object), pa.string()),
+    }, schema=SCHEMA)
+
+
+def _manifest_path(store: Path, route: str) -> Path:
+    return store / f"route={route}" / MANIFEST
+
+
+def _new_manifest(route: str, lay, conf: SelectionConfig) -> dict:
+    r = lay.places.route
+    return {"format": FORMAT, "route": route, "places": asdict(conf.places),
+            "route_xyz": r.xyz.tolist(), "route_s": r.s.tolist(),
+            "slices": lay.segmentation.slices.to_dict(orient="records"),
+            "arms": [], "traverses": {}}
+
+
+def _check_places(man: dict, conf: SelectionConfig | None, path: Path) -> PlaceConfig:
+    """The store's place configuration; one given that is neither it nor the default is an
+    error (the places of a store are fixed by its first traverse)."""
+    have = PlaceConfig(**man["places"])
+    if conf is not None and conf.places != have and conf.places != PlaceConfig():
+        diff = [k for k in asdict(have) if getattr(have, k) != getattr(conf.places, k)]
+        have_s = ", ".join(f"{k} {getattr(have, k)!r}" for k in diff)
+        given_s = ", ".join(f"{k} {getattr(conf.places, k)!r}" for k in diff)
+        raise InputError(f"the store's places were cut with another configuration ({have_s}; "
+                         f"given {given_s}): a store keeps the places of its first traverse", path)
+    return have
+
+
+def _store_route(man: dict) -> tuple[Route, Places, Segmentation, PlaceConfig]:
+    pconf = PlaceConfig(**man["places"])
+    route = Route(np.array(man["route_xyz"], np.float64), np.array(man["route_s"], np.float64))
+    return route, make_places(route, pconf), Segmentation(pd.DataFrame(man["slices"])), pconf
+
+
+def _later_traverse(res, fr, man, arms, src) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """A traverse folded into an existing route: errors [F x C], capture times and arc
+    lengths of its frames on the store's route, sorted by arc length (off-route frames out)."""
+    route, _, _, pconf = _store_route(man)
+    frames, gt = sorted_with_ground_truth(fr, src, "training")
+    ts = frames["timestamp"].to_numpy()
+    E = result_matrices(res, ts, arms, ["t_err_m"], src)["t_err_m"]
+    s, d = route.project(gt)
+    on = np.flatnonzero(d <= pconf.max_offroute_m)
+    order = on[np.argsort(s[on], kind="stable")]
+    return E[order], ts[order], s[order], len(on)
+
+
+def update_store(
+    store: str | Path, results, frames, *, traverse_id: str | None = None, route: str = "route",
+    selection_conf: SelectionConfig | None = None, logs: str | Path | None = None,
+    time_tolerance_us: int = 0,
+) -> UpdateReport:
+    """Fold one traverse (results + frames: files or tables) into the store.
+
+    The first traverse of a ``route`` fixes its route, places (``selection_conf.places``) and
+    slices (``logs``); later ones are projected onto it. A traverse whose id and content are
+    already there is left as it is ("unchanged"); the same id with other content, or the same
+    content under another id, is an error. Arms the store does not know yet are added (older
+    traverses have no samples of them). ``traverse_id`` defaults to the results' ``traverse``.
+    """
+    store = Path(store)
+    _check_name(route, "route")
+    res, fr, src = _inputs(results, frames, time_tolerance_us)
+    if traverse_id is None:
+        names = sorted(set(res["traverse"].astype(str))) if "traverse" in res else []
+        if len(names) != 1:
+            raise InputError(f"the results name {len(names)} traverses ({', '.join(names[:5])}): "
+                             "give the traverse id", src)
+        traverse_id = names[0]
+    tid = _check_name(traverse_id, "traverse id")
+    key = content_key(res, fr)
+    mpath = _manifest_path(store, route)
+    man = read_json(mpath, "store manifest") if mpath.exists() else None
+    arms_here = sorted(set(res["camera"].astype(str)) - {GPNP})
+    if not arms_here:
+        raise InputError("the results contain no single-camera rows", src)
+    if man is not None:
+        old = man["traverses"].get(tid)
+        if old is not None and old["content"] == key:
+            return UpdateReport(store, route, tid, "unchanged", key, len(fr), old["n_frames_on_route"],
+                                old["n_rows"], [], False, False)
+        if old is not None:
+            raise InputError(f"traverse {tid!r} is already in the store with other content "
+                             f"({old['content']}, given {key}): give it another traverse id", src)
+        same = [t for t, v in man["traverses"].items() if v["content"] == key]
+        if same:
+            raise InputError(f"this traverse is already in the store as {same[0]!r}", src)
+    return _fold(store, route, tid, key, res, fr, man, arms_here, selection_conf, logs, src)
+
+
+def _fold(store, route, tid, key, res, fr, man, arms_here, conf, logs, src) -> UpdateReport:
+    created = man is None
+    conf = conf or SelectionConfig()
+    if created:
+        lay = training_layout(res, fr, arms_here, conf, read_logs(logs) if logs else None, src)
+        man = _new_manifest(route, lay, conf)
+        E, ts, s, n_on = lay.errors, lay.timestamps, lay.s, len(lay.s)
+        arms = arms_here
+    else:
+        _check_places(man, conf, _manifest_path(store, route))
+        arms = sorted(set(man["arms"]) | set(arms_here))
+        E, ts, s, n_on = _later_traverse(res, fr, man, arms, src)
+    _, places, seg, _ = _store_route(man)
+    lo, hi = places.members(s)
+    if n_on == 0 or not (hi > lo).any():
+        raise InputError(f"no frame of the traverse is within max_offroute_m "
+                         f"({man['places']['max_offroute_m']:g} m) of a place of the store's "
+                         f"route {route!r}: results of another route? (give another --route)", src)
+    slo, shi = slice_members(seg, s)
+    table = pa.concat_tables([
+        _rows(E, ts, PLACE, lo, hi, arms, tid), _rows(E, ts, SLICE, slo, shi, arms, tid),
+        _rows(E, ts, ROUTE, np.array([0]), np.array([len(s)]), arms, tid)])
+    part = store / f"route={route}" / f"traverse={tid}"
+    tmp = part.with_name(part.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    pq.write_table(table.drop_columns(["traverse_id"]), tmp / "part-0.parquet",
+                   row_group_size=1024)
+    shutil.rmtree(part, ignore_errors=True)
+    tmp.rename(part)
+    newest = max((v["last_us"] for v in man["traverses"].values()), default=None)
+    new_arms = [a for a in arms if a not in man["arms"]]
+    man["arms"] = arms
+    man["traverses"][tid] = {"content": key, "first_us": int(ts.min()), "last_us": int(ts.max()),
+                             "n_frames_on_route": int(n_on), "n_rows": table.num_rows}
+    write_json(_manifest_path(store, route), man)
+    return UpdateReport(store, route, tid, "added", key, len(fr), int(n_on), table.num_rows,
+                        [] if created else new_arms,
+                        newest is not None and int(ts.max()) < newest, created)
+
+
+def store_routes(store: str | Path) -> list[str]:
+    """The routes a store holds."""
+    return sorted(p.parent.name.split("=", 1)[1] for p in Path(store).glob(f"route=*/{MANIFEST}"))
+
+
+def _traverse_ages(man: dict) -> dict[str, int]:
+    """Each traverse's age in traverses: 0 for the newest by capture time."""
+    order = sorted(man["traverses"], key=lambda t: (man["traverses"][t]["last_us"], t),
+                   reverse=True)
+    return {t: i for i, t in enumerate(order)}
+
+
+def _window_samples(dset: ds.Dataset, kind: int, w0: int, w1: int, arms: list[str],
+                    order: dict[str, int], extra: str | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Samples [W x C x S] (NaN-padded) of windows w0..w1-1 of ``kind``, each window's samples
+    its traverses' in ``order``; and with them [W x C x S] of ``extra``: "capture_us" (capture
+    times) or "traverse" (index into ``order``), None without."""
+    f = (ds.field("kind") == kind) & (ds.field("window") >= w0) & (ds.field("window") < w1)
+    cols = ["window", "arm", "t_err_m", "traverse"] + (["capture_us"] if extra == "capture_us"
+                                                       else [])
+    t = dset.to_table(filter=f, columns=cols)
+    W, C = w1 - w0, len(arms)
+    if t.num_rows == 0:
+        return np.full((W, C, 0), np.nan), np.full((W, C, 0), np.nan)
+    win = t["window"].to_numpy() - w0
+    arm = pd.Index(arms).get_indexer(t["arm"].to_numpy(zero_copy_only=False))
+    trv = pd.Index(list(order)).get_indexer(t["traverse"].to_numpy(zero_copy_only=False))
+    rows = np.lexsort((trv, arm, win))
+    lens = _lengths(t["t_err_m"])[rows]
+    group = (win * C + arm)[rows]
+    vals = _flat_in_rows(t["t_err_m"], rows)
+    g = np.repeat(group, lens)
+    starts = np.concatenate([[0], np.cumsum(lens)])[:-1]
+    first = np.r_[True, group[1:] != group[:-1]]
+    gstart = np.maximum.accumulate(np.where(first, starts, 0))
+    pos = np.arange(len(vals)) - np.repeat(gstart, lens)
+    S = int(pos.max()) + 1
+    x = np.full((W * C, S), np.nan)
+    x[g, pos] = vals
+    if extra is None:
+        return x.reshape(W, C, S), None
+    ex = np.full((W * C, S), np.nan)
+    ex[g, pos] = (_flat_in_rows(t["capture_us"], rows) if extra == "capture_us"
+                  else np.repeat(trv[rows], lens)).astype(np.float64)
+    return x.reshape(W, C, S), ex.reshape(W, C, S)
+
+
+def _lengths(col: pa.ChunkedArray) -> np.ndarray:
+    """The length of each list of ``col``."""
+    import pyarrow.compute as pc
+
+    return pc.list_value_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
+
+
+def _flat_in_rows(col: pa.ChunkedArray, rows: np.ndarray) -> np.ndarray:
+    """The list values of ``col``, row after row in the order ``rows``."""
+    import pyarrow.compute as pc
+
+    taken = col.take(pa.array(rows))
+    return pc.list_flatten(taken).to_numpy(zero_copy_only=False)
+
+
+def _costs(dset, kind, n_windows, block, arms, order, conf, weighting, extra):
+    """Expected cost and sample count [W x C] of every window of ``kind``, block by block;
+    ``weighting`` turns the samples' ``extra`` column into their weights (None: equal)."""
+    cost = np.full((n_windows, len(arms)), np.nan)
+    n = np.zeros((n_windows, len(arms)), np.int64)
+    for w0 in range(0, n_windows, block):
+        w1 = min(n_windows, w0 + block)
+        x, ex = _window_samples(dset, kind, w0, w1, arms, order, extra)
+        if x.shape[2]:
+            cost[w0:w1] = expected_cost(x, conf.cost, weights=None if ex is None else weighting(ex))
+        n[w0:w1] = (~np.isnan(x)).sum(axis=2)
+    return cost, n
+
+
+def select_from_store(
+    store: str | Path, out: str | Path | None, conf: SelectionConfig | None = None, *,
+    route: str | None = None, half_life_days: float | None = None,
+    half_life_traverses: float | None = None, block_places: int = 256,
+) -> Selection:
+    """The selection from every traverse in the store (written to ``out`` unless None).
+
+    ``half_life_days`` / ``half_life_traverses`` (at most one): recency weighting of the KDE's
+    samples; None, the default, is the paper's equal weights. ``conf``'s cost and
+    ``min_samples`` apply; its places must be the store's (or the default)."""
+    store = Path(store)
+    man = _read_manifest(store, route)
+    if half_life_days is not None and half_life_traverses is not None:
+        raise InputError("give a half-life in days or in traverses, not both", "half-life")
+    for v, what in ((half_life_days, "half-life in days"),
+                    (half_life_traverses, "half-life in traverses")):
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise InputError(f"the {what} must be a number > 0, got {v!r}", what)
+    pconf = _check_places(man, conf, _manifest_path(store, man["route"]))
+    conf = SelectionConfig(places=pconf, cost=(conf or SelectionConfig()).cost,
+                           min_samples=(conf or SelectionConfig()).min_samples)
+    _, places, seg, _ = _store_route(man)
+    ages_by_id = _traverse_ages(man)
+    order = dict(sorted(ages_by_id.items(), key=lambda kv: -kv[1]))  # oldest first
+    ages = np.array(list(order.values()), np.float64)
+    t_ref = max(v["last_us"] for v in man["traverses"].values())
+
+    if half_life_days is not None:
+        extra = "capture_us"
+
+        def weighting(cap):
+            return 0.5 ** ((t_ref - cap) / US_PER_DAY / half_life_days)
+    elif half_life_traverses is not None:
+        extra = "traverse"
+
+        def weighting(trav):
+            return 0.5 ** (ages[np.nan_to_num(trav).astype(np.int64)] / half_life_traverses)
+    else:
+        extra, weighting = None, None
+
+    root = store / f"route={man['route']}"
+    files = [str(root / f"traverse={t}" / "part-0.parquet") for t in order]
+    dset = ds.dataset(files, format="parquet", partitioning=ds.partitioning(
+        pa.schema([("traverse", pa.string())]), flavor="hive"), partition_base_dir=str(root))
+    arms = list(man["arms"])
+    args = (arms, order, conf, weighting, extra)
+    pc_, pn = _costs(dset, PLACE, places.n, block_places, *args)
+    n_sl = len(seg.slices)
+    sc, sn = _costs(dset, SLICE, n_sl, n_sl, *args)
+    rc, rn = _costs(dset, ROUTE, 1, 1, *args)
+    sel = choose_selection(arms, places, seg, conf, pc_, pn, sc, sn, rc[0], rn[0])
+    if out is not None:
+        sel.save(out)
+    return sel
+
+
+def _read_manifest(store: Path, route: str | None) -> dict:
+    routes = store_routes(store)
+    if not routes:
+        raise InputError("not a statistics store (no route=*/store.json): fold a traverse in "
+                         "with `placecam update` first", store)
+    if route is None:
+        if len(routes) > 1:
+            raise InputError(f"the store holds routes {', '.join(routes)}: name one", store)
+        route = routes[0]
+    if route not in routes:
+        raise InputError(f"the store has no route {route!r} (it has {', '.join(routes)})", store)
+    man = read_json(_manifest_path(store, route), "store manifest")
+    if man.get("format") != FORMAT:
+        raise InputError(f"not a {FORMAT} manifest", _manifest_path(store, route))
+    return man
