@@ -74,3 +74,19 @@ def test_gnss_dropouts_are_bridged_by_interpolation_in_time():
     out = bridge_prior_gaps(np.array([0, 1, 2, 3, 4]), prior)
     np.testing.assert_allclose(out, [[0, 0, 0], [1, 1, 0], [2, 2, 0], [3, 3, 0], [3, 3, 0]])
     assert np.isnan(bridge_prior_gaps(np.arange(2), np.full((2, 3), np.nan))).all()
+
+
+def test_places_never_span_a_jump_between_recorded_stretches():
+    """A training drive recorded in two 100 m stretches 800 m apart (the demo's layout): places
+    lie inside each stretch, none in the gap, and a frame gets a place of its own stretch."""
+    a = straight(101)  # 0..100 m
+    b = straight(101) + np.array([900.0, 0.0, 0.0])  # 900..1000 m
+    r = Route(np.concatenate([a, b]))
+    pl = make_places(r)
+    assert pl.n == 2 * 7  # per stretch starts 0, 10, ..., 60: 7 places of 40 m
+    assert (pl.s_start[:7] >= 0).all() and (pl.s_end[:7] <= 100 + 1e-9).all()
+    gap_end = r.s[101]
+    assert (pl.s_start[7:] >= gap_end - 1e-9).all()
+    idx, _, _ = assign_places(pl, np.array([[95.0, 0.0, 0.0], [905.0, 0.0, 0.0]]))
+    assert pl.s_end[idx[0]] <= 100 + 1e-9 and pl.s_start[idx[1]] >= gap_end - 1e-9
+    assert make_places(Route(straight(201))).n == 17  # one stretch: as before

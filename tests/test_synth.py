@@ -53,7 +53,8 @@ def tiny(tmp_path_factory) -> Path:
 # ---------------------------------------------------------------- scenarios, plans (no pixels)
 def test_scenarios_have_the_documented_extent():
     assert 100 <= SCENARIOS["tiny"].length_m <= 130
-    assert 200 <= SCENARIOS["demo"].length_m <= 300
+    # the demo: the paper's route, rendered only over five 100 m stretches
+    assert SCENARIOS["demo"].road_m == 500 and SCENARIOS["demo"].logs == SCENARIOS["paper"].logs
     paper = SCENARIOS["paper"]
     assert [e for _, e, _ in paper.logs] == [
         "highway",
@@ -284,7 +285,9 @@ def test_parked_cars_change_between_traverses_and_parked_trucks_do_not():
     from placecam.synth.traverses import vehicles_at
 
     _, world, plans = build("demo", seed=0, length_m=1000)
-    parked = {n: [v for v in p.vehicles if v["direction"] == "parked"] for n, p in plans.items()}
+    # the time-gap drive of the demo's route covers 100 m of highway, where nobody parks
+    parked = {n: [v for v in p.vehicles if v["direction"] == "parked"] for n, p in plans.items()
+              if n in ("mapping", "training", "query")}
     envs = {n: [world.env_at(v["s_m"])[0].name for v in cars] for n, cars in parked.items()}
     for name, cars in parked.items():
         # urban 25, university 15, suburban 35 gaps per km and side, 200 m each, minus the

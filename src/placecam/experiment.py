@@ -256,7 +256,7 @@ def _data_stage(x: _Experiment) -> None:
                      length_m=conf.data.length_m,
                      size=tuple(conf.data.size) if conf.data.size else None,
                      traverses=list(x.dirs), gnss_sigma_m=conf.data.gnss_sigma_m,
-                     workers=conf.workers)
+                     workers=conf.workers, executor=conf.executor, scheduler=conf.scheduler)
 
     outputs = [p / "sensors" / "records_camera.txt" for p in x.dirs.values()]
     # The user's kapture datasets are inputs of the later stages, keyed by their content there.

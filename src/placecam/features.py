@@ -76,10 +76,6 @@ default_conf: dict = {
     "type": None,  # deprecated name of extractor (earlier releases)
 }
 
-# This process's SIFT extractors by configuration, keyed with the process id: a forked worker
-# never uses an extractor its parent made (pycolmap objects are not safe to share).
-_EXTRACTORS: dict[tuple[int, str], object] = {}
-
 
 def quiet_colmap() -> None:
     """Silence pycolmap's glog INFO/WARNING lines (they go to stderr)."""
@@ -89,22 +85,20 @@ def quiet_colmap() -> None:
 
 
 def _extractor(conf: dict):
+    """A new SIFT extractor for one image. A kept one returned keypoints that depended on the
+    image it had extracted before (127 or 135 keypoints for one demo image), so which worker
+    got which images changed the features; a new one costs well under a millisecond."""
     import pycolmap
 
-    key = (os.getpid(), json.dumps(file_conf(conf), sort_keys=True))
-    ex = _EXTRACTORS.get(key)
-    if ex is None:
-        quiet_colmap()
-        o = pycolmap.FeatureExtractionOptions()
-        o.num_threads = 1
-        o.use_gpu = False
-        o.sift.max_num_features = int(conf["max_keypoints"] or MAX_KEYPOINTS["sift"])
-        o.sift.first_octave = int(conf["first_octave"])
-        o.sift.peak_threshold = float(conf["peak_threshold"])
-        o.sift.upright = bool(conf["upright"])
-        ex = pycolmap.FeatureExtractor.create(o, device=pycolmap.Device.cpu)
-        _EXTRACTORS[key] = ex
-    return ex
+    quiet_colmap()
+    o = pycolmap.FeatureExtractionOptions()
+    o.num_threads = 1
+    o.use_gpu = False
+    o.sift.max_num_features = int(conf["max_keypoints"] or MAX_KEYPOINTS["sift"])
+    o.sift.first_octave = int(conf["first_octave"])
+    o.sift.peak_threshold = float(conf["peak_threshold"])
+    o.sift.upright = bool(conf["upright"])
+    return pycolmap.FeatureExtractor.create(o, device=pycolmap.Device.cpu)
 
 
 def read_gray(path: str | Path) -> np.ndarray:

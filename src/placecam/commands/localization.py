@@ -216,7 +216,12 @@ def localize_cmd(
     typer.echo(f"prior: {', '.join(served) or 'none'}"
                + ("  (ORACLE: ground-truth positions, no vehicle has them)"
                   if "oracle" in served else ""))
-    for cam, g in r.table.groupby("camera"):
+    groups = list(r.table.groupby("camera"))
+    if len(groups) > 12:  # a dataset that gives each image its own sensor: one line in all
+        single = r.table[r.table["camera"] != "gpnp"]
+        groups = [(f"all ({len(groups)} cameras)", single)] + [
+            g for g in groups if g[0] == "gpnp"]
+    for cam, g in groups:
         ok = g["success"]
         med = g.loc[ok, "t_err_m"].median() if ok.any() else float("nan")
         typer.echo(f"{cam:6s} {int(ok.sum()):5d}/{len(g):<5d} localized, median t_err "

@@ -32,11 +32,14 @@ class PlaceConfig:
     stride_frames: int = 10
     max_offroute_m: float = 30.0
     slice_m: float = 1000.0
+    # a jump of more than this between consecutive training frames splits the route (a drive
+    # recorded in stretches): no place spans it
+    max_gap_m: float = 50.0
 
     def __post_init__(self) -> None:
         w = "selection.places"
         one_of(self.mode, PLACE_MODES, f"{w}.mode")
-        for k in ("length_m", "stride_m", "max_offroute_m", "slice_m"):
+        for k in ("length_m", "stride_m", "max_offroute_m", "slice_m", "max_gap_m"):
             positive(getattr(self, k), f"{w}.{k}")
         for k in ("length_frames", "stride_frames"):
             setattr(self, k, positive(getattr(self, k), f"{w}.{k}", integer=True))
@@ -135,6 +138,7 @@ class Places:
 def make_places(route: Route, conf: PlaceConfig | None = None, source: str = "<route>") -> Places:
     """Cut a route into overlapping places (distance or frame-count mode)."""
     conf = conf or PlaceConfig()
+    parts = _continuous_parts(route.s, conf.max_gap_m)
     if conf.mode == "frames":
         n = len(route.s)
         if n < conf.length_frames:
@@ -142,7 +146,8 @@ def make_places(route: Route, conf: PlaceConfig | None = None, source: str = "<r
                 f"the training traverse has {n} frames, shorter than one place "
                 f"({conf.length_frames} frames)", source,
             )
-        i0 = np.arange(0, n - conf.length_frames + 1, conf.stride_frames)
+        i0 = np.concatenate([np.arange(a, b - conf.length_frames + 1, conf.stride_frames)
+                             for a, b in parts]).astype(np.int64)
         return Places(route, route.s[i0], route.s[i0 + conf.length_frames - 1])
     if conf.mode != "distance":
         raise InputError(f"unknown place mode {conf.mode!r} (use 'distance' or 'frames')", source)
@@ -154,8 +159,23 @@ def make_places(route: Route, conf: PlaceConfig | None = None, source: str = "<r
             f"the training traverse is {L:.1f} m long, shorter than one place ({conf.length_m:g} m)",
             source,
         )
-    starts = np.arange(0.0, L - conf.length_m + 1e-6, conf.stride_m)
+    if len(parts) == 1:
+        starts = np.arange(0.0, L - conf.length_m + 1e-6, conf.stride_m)
+    else:
+        starts = np.concatenate([route.s[a] + np.arange(
+            0.0, route.s[b - 1] - route.s[a] - conf.length_m + 1e-6, conf.stride_m)
+            for a, b in parts])
+    if not len(starts):
+        raise InputError(f"no stretch of the training traverse is as long as one place "
+                         f"({conf.length_m:g} m)", source)
     return Places(route, starts, starts + conf.length_m)
+
+
+def _continuous_parts(s: np.ndarray, max_gap_m: float) -> list[tuple[int, int]]:
+    """(first, end) frame indices of the parts of a route between jumps over ``max_gap_m``."""
+    cut = np.flatnonzero(np.diff(np.asarray(s, float)) > max_gap_m) + 1
+    edges = [0, *cut.tolist(), len(s)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
 def assign_places(

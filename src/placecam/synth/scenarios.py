@@ -1,8 +1,19 @@
-"""Named scenarios: which logs (environment, length) a route has, and its default traverses."""
+"""Named scenarios: which logs (environment, length) a route has, and its default traverses.
+
+A scenario may render only *stretches* of its route (``stretches``): the world, the rig and
+every traverse's plan are those of the whole route, so each frame inside a stretch is the
+same frame, with the same pose, traffic, exposure and image bytes, as on the whole route; only
+the frames inside the stretches (the mapping drive's widened by the map's margin) are rendered
+and written. The ``demo`` scenario is the ``paper`` route rendered this way.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import InputError
 
 ALL_TRAVERSES = ("mapping", "training", "query", "query_timegap")
 
@@ -20,13 +31,46 @@ class Scenario:
     size: tuple[int, int] = (640, 480)
     # fixed roadside segments {side: [(s_start, length, kind), ...]} (a designed street)
     layout: dict = field(default_factory=dict)
+    # (s_start, s_end) along the route centreline: render and write only the frames there;
+    # () = the whole route
+    stretches: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        end = 0.0
+        for k, (a, b) in enumerate(self.stretches):
+            if not (end <= a < b <= self.length_m):
+                raise InputError(
+                    f"stretch {k} ({a:g}..{b:g} m) must lie within 0..{self.length_m:g} m, "
+                    "after the previous one", f"scenario {self.name}")
+            end = b
 
     @property
     def length_m(self) -> float:
+        """The route's length (its logs'), whether or not only stretches of it are rendered."""
         return sum(length for _, _, length in self.logs)
 
+    @property
+    def road_m(self) -> float:
+        """Metres of route that are rendered: the stretches', or the whole route's."""
+        if not self.stretches:
+            return self.length_m
+        return float(sum(b - a for a, b in self.stretches))
+
+    def in_stretches(self, s, margin_m: float = 0.0) -> np.ndarray:
+        """Which route positions ``s`` lie in a stretch widened by ``margin_m`` at both ends
+        (every position when the scenario has no stretches)."""
+        s = np.asarray(s, dtype=np.float64)
+        if not self.stretches:
+            return np.ones(s.shape, dtype=bool)
+        keep = np.zeros(s.shape, dtype=bool)
+        for a, b in self.stretches:
+            keep |= (s >= a - margin_m) & (s <= b + margin_m)
+        return keep
+
     def scaled(self, length_m: float | None) -> Scenario:
-        """The same mix of logs stretched to ``length_m`` in total."""
+        """The same mix of logs stretched to ``length_m`` in total. A scaled route is another
+        world, so a scenario's stretches (positions on its own route) do not carry over: the
+        scaled scenario renders its whole route."""
         if length_m is None:
             return self
         f = float(length_m) / self.length_m
@@ -36,19 +80,66 @@ class Scenario:
             if self.timegap_range is None
             else (self.timegap_range[0] * f, self.timegap_range[1] * f)
         )
-        return Scenario(
-            self.name,
-            self.description,
-            logs,
-            min(self.slice_m, float(length_m)),
-            self.traverses,
-            tg,
-            self.size,
-            self.layout,
-        )
+        return replace(self, logs=logs, slice_m=min(self.slice_m, float(length_m)),
+                       timegap_range=tg, stretches=())
+
+
+def representative_stretch(
+    segments: list[dict],
+    log: tuple[float, float],
+    length_m: float = 100.0,
+    within: tuple[float, float] | None = None,
+    blocked: list[tuple[float, float]] = (),
+    step_m: float = 10.0,
+    clear_m: float = 20.0,
+) -> tuple[float, float]:
+    """The ``length_m`` window of the log ``log`` (s0, s1) whose roadside is nearest the whole
+    log's, from the world's layout alone (``World.segments``: kind, side, s_start_m, s_end_m):
+    per side, the share of the window each kind of segment covers, against the log's, summed
+    as L1 over both sides; the earliest of equals. Windows start every ``step_m``, keep
+    ``clear_m`` from the log's ends, lie in ``within`` when given, and neither end falls in an
+    interval of ``blocked`` (a GNSS dropout: a cut there would change the prior the localizer
+    bridges across it)."""
+    s0, s1 = log
+    lo, hi = (s0, s1) if within is None else (max(s0, within[0]), min(s1, within[1]))
+    starts = np.arange(lo + clear_m, hi - clear_m - length_m + 1e-6, step_m)
+    ends = starts + length_m
+    ok = np.ones(len(starts), dtype=bool)
+    for b0, b1 in blocked:
+        ok &= ~((starts >= b0) & (starts <= b1)) & ~((ends >= b0) & (ends <= b1))
+    if not ok.any():
+        raise InputError(f"no {length_m:g} m window of {s0:g}..{s1:g} m is clear of the dropouts")
+    kinds = sorted({sg["kind"] for sg in segments})
+    dist = np.zeros(len(starts))
+    for side in ("left", "right"):
+        sg = [x for x in segments if x["side"] == side]
+        a = np.array([x["s_start_m"] for x in sg])
+        b = np.array([x["s_end_m"] for x in sg])
+        onehot = np.array([[x["kind"] == k for k in kinds] for x in sg], dtype=np.float64)
+        cover = np.clip(np.minimum(ends[:, None], b) - np.maximum(starts[:, None], a), 0, None)
+        whole = np.clip(np.minimum(s1, b) - np.maximum(s0, a), 0, None)
+        dist += np.abs(cover @ onehot / length_m - whole @ onehot / (s1 - s0)).sum(axis=1)
+    k = int(np.argmin(np.where(ok, np.round(dist, 9), np.inf)))
+    return float(starts[k]), float(ends[k])
 
 
 ENV_ORDER = ("highway", "airport", "urban", "university", "suburban")
+# the paper scenario's route: five logs of 2 km, one per environment
+PAPER_LOGS = tuple((f"log{i + 1}", env, 2000.0) for i, env in enumerate(ENV_ORDER))
+PAPER_SIZE = (360, 270)
+PAPER_TIMEGAP_RANGE = (0.0, 1000.0)
+# The demo's stretches: one 100 m window per paper log, fixed by a rule on the world's layout
+# and not by any localization or selection result. :func:`representative_stretch` of each log
+# of the paper world (seed 0), its roadside nearest the whole log's; the highway's within the
+# time-gap query's kilometre (so the demo has a Table II), no end in a GNSS dropout of the
+# training, query or time-gap drive. tests/test_synth_stretches.py derives them again.
+DEMO_STRETCHES = (
+    (480.0, 580.0),  # highway
+    (3560.0, 3660.0),  # airport
+    (4440.0, 4540.0),  # urban
+    (7560.0, 7660.0),  # university
+    (9460.0, 9560.0),  # suburban
+)
 
 SCENARIOS: dict[str, Scenario] = {
     "tiny": Scenario(
@@ -63,19 +154,21 @@ SCENARIOS: dict[str, Scenario] = {
     ),
     "demo": Scenario(
         "demo",
-        "five 40 m logs, one per environment (200 m): the demo's default",
-        tuple((f"log{i + 1}", env, 40.0) for i, env in enumerate(ENV_ORDER)),
-        slice_m=40.0,
-        traverses=("mapping", "training", "query"),
-        size=(480, 360),
+        "the paper route, rendered over five 100 m stretches (one per environment, 500 m): "
+        "the demo's default",
+        PAPER_LOGS,
+        slice_m=100.0,
+        timegap_range=PAPER_TIMEGAP_RANGE,
+        size=PAPER_SIZE,
+        stretches=DEMO_STRETCHES,
     ),
     "paper": Scenario(
         "paper",
         "five logs of two 1 km slices each, for the paper's tables",
-        tuple((f"log{i + 1}", env, 2000.0) for i, env in enumerate(ENV_ORDER)),
+        PAPER_LOGS,
         slice_m=1000.0,
-        timegap_range=(0.0, 1000.0),
+        timegap_range=PAPER_TIMEGAP_RANGE,
         # 360x270 keeps the 10 km experiment (124,000 images) inside 90 minutes on 2 cores
-        size=(360, 270),
+        size=PAPER_SIZE,
     ),
 }

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..utils.geometry import Pose
+from ..utils.geometry import Pose, matrix_to_quat
 from .environments import ENVIRONMENTS
 from .rig import RIG_HEIGHT_M
 from .scene import World
@@ -149,10 +149,9 @@ def plan_traverse(
     roll = np.radians(_ar1(rng, n, 0.3, 0.9))
     z = RIG_HEIGHT_M + _ar1(rng, n, 0.02, 0.9)
     pos = np.c_[xy, z]
-    true, velocity = [], np.empty((n, 3))
-    for i in range(n):
-        R = _rpy(roll[i], pitch[i], yaw[i])  # world_from_rig
-        true.append(Pose.from_Rt(R.T, -R.T @ pos[i]))
+    true = _rig_poses(roll, pitch, yaw, pos)
+    velocity = np.empty((n, 3))
+    for i in range(n):  # per frame, as the poses' angles: the same bits as ever
         velocity[i] = np.r_[np.cos(yaw[i]), np.sin(yaw[i]), 0.0] * speed[i]
     written = true
     if name == "mapping":
@@ -181,17 +180,20 @@ def _rpy(roll, pitch, yaw):
     return Rz @ Ry @ Rx
 
 
+def _rig_poses(roll, pitch, yaw, pos) -> list[Pose]:
+    """rig_from_world of each frame, from the rig's attitude and position in the world; the
+    quaternions of all frames in one call (the same values as one frame at a time)."""
+    R = [_rpy(r, p, y).T for r, p, y in zip(roll, pitch, yaw, strict=True)]  # rig_from_world
+    q = matrix_to_quat(np.stack(R)) if R else np.zeros((0, 4))
+    return [Pose(q[i], -R[i] @ pos[i]) for i in range(len(R))]
+
+
 def _slam_error(rng, true, pos, roll, pitch, yaw, s):
     n = len(true)
     corr = np.exp(-1.0 / 30.0)
     e_pos = np.stack([_ar1(rng, n, sg, corr) for sg in SLAM_POS_SIGMA_M], 1)
     e_rot = np.stack([np.radians(_ar1(rng, n, sg, corr)) for sg in SLAM_ROT_SIGMA_DEG], 1)
-    out = []
-    for i in range(n):
-        R = _rpy(roll[i] + e_rot[i, 0], pitch[i] + e_rot[i, 1], yaw[i] + e_rot[i, 2])
-        p = pos[i] + e_pos[i]
-        out.append(Pose.from_Rt(R.T, -R.T @ p))
-    return out
+    return _rig_poses(roll + e_rot[:, 0], pitch + e_rot[:, 1], yaw + e_rot[:, 2], pos + e_pos)
 
 
 def _gnss(rng, pos, s, envs, sigma, timestamps):

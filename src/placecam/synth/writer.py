@@ -7,7 +7,11 @@ Output layout::
     OUT/logs.csv        log, env, s_start_m, s_end_m along the training traverse
     OUT/truth/mapping_trajectories.txt   the mapping traverse's true rig poses
 
-Images are written atomically and skipped when already there, so a killed run resumes.
+Images are written atomically and skipped when already there, so a killed run resumes. A
+scenario with stretches (``Scenario.stretches``) plans every traverse over its whole route and
+renders and writes only the frames in the stretches (:func:`kept_frames`): its images keep
+their frame index on the whole route (``FL/004512.jpg``), and logs.csv has one row per
+stretch, measured along the written training frames.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from ..data.dataset import Frame, Traverse
 from ..data.kapture_io import write_trajectories, write_traverse
 from ..errors import InputError
 from ..utils.fileio import read_json, write_json, write_table
+from ..utils.geometry import route_arclength
 from .conditions import CONDITIONS, JPEG_QUALITY
 from .render_frames import FramePool, RenderSetup, default_workers, frame_rendered, image_name
 from .rig import (
@@ -40,6 +45,13 @@ from .traverses import SLAM_POS_SIGMA_M, SLAM_ROT_SIGMA_DEG, TraversePlan, plan_
 log = logging.getLogger(__name__)
 
 MAPPING_MARGIN_M = 20.0  # the mapping drive starts and ends this far beyond the route
+# ... and is written this far beyond each stretch of a stretch scenario: the map images a
+# query image near a stretch's end retrieves (the 8 nearest its GNSS prior, sigma 2 m) and
+# their mapping pairs (the 8 nearest, about +/- 4 m) lie within it
+STRETCH_MAP_MARGIN_M = 10.0
+# a stretch's extent along the training route reaches this far beyond its first and last
+# frame (one frame spacing), so that every query frame of the stretch lies in its slices
+STRETCH_EDGE_M = 1.0
 EPOCH = {"mapping": "2017", "training": "2017", "query": "2017", "query_timegap": "2022"}
 FORMAT_VERSION = 1
 # Bumped whenever the same arguments would render different images (a folder made by another
@@ -87,6 +99,17 @@ def build(
     return sc, world, plans
 
 
+def kept_frames(sc: Scenario, plans: dict[str, TraversePlan]) -> dict[str, np.ndarray]:
+    """The frame indices of each traverse that are rendered and written: those in the
+    scenario's stretches (the mapping drive's widened by :data:`STRETCH_MAP_MARGIN_M`, the
+    map's margin), or every frame of a scenario without stretches."""
+    return {
+        name: np.flatnonzero(
+            sc.in_stretches(p.s, STRETCH_MAP_MARGIN_M if name == "mapping" else 0.0))
+        for name, p in plans.items()
+    }
+
+
 def generate(
     out_dir: str | Path,
     scenario: str = "demo",
@@ -98,6 +121,8 @@ def generate(
     gnss_sigma_m: float = 2.0,
     frames: dict[str, list[int]] | None = None,
     workers: int | None = None,
+    executor: str | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Path]:
     """Generate the synthetic dataset; returns traverse name -> kapture folder.
 
@@ -105,9 +130,11 @@ def generate(
     arguments give the same bytes. A folder generated with other arguments (or by another
     version of the world, :data:`WORLD_VERSION`) is refused rather than mixed with.
     ``frames``: render only these frame indices of the named traverses (a calibration run
-    on stretches of a long route); the kapture files list every frame, and a later call
-    without ``frames`` renders the rest. ``workers``: renderer processes (default one per
-    core, at most 8); the images are the same bytes for any number.
+    on stretches of a long route); the kapture files list every frame (of a stretch
+    scenario: every frame in its stretches), and a later call without ``frames`` renders the
+    rest. ``workers``: renderer processes (default one per core, at most 8); the images are
+    the same bytes for any number. ``executor``/``scheduler``: where the renderer processes run
+    (``"local"`` or ``"dask"``, docs/scaling.md).
     """
     out = Path(out_dir)
     sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
@@ -116,22 +143,26 @@ def generate(
     for n in names:
         if n not in ALL_TRAVERSES:
             raise InputError(f"unknown traverse {n!r}; known: {list(ALL_TRAVERSES)}")
+    keep = kept_frames(sc, plans)
+    empty = [n for n in names if len(keep[n]) == 0]
+    if empty:
+        raise InputError(f"scenario {sc.name!r}: no frame of the {empty[0]} traverse lies in a "
+                         "stretch")
     if frames is not None:
         frames = _check_frames(frames, names, plans)
     rig = make_rig(seed, width, height)
     out.mkdir(parents=True, exist_ok=True)
-    desc = scene_description(sc, seed, world, rig, plans, names, (width, height), gnss_sigma_m)
+    desc = scene_description(sc, seed, world, rig, plans, names, (width, height), gnss_sigma_m,
+                             keep)
     desc["length_m_argument"] = None if length_m is None else float(length_m)
     _check_resumable(out / "scene.json", desc)
     write_json(out / "scene.json", desc)
-    write_table(logs_table(world, plans["training"]), out / "logs.csv")
+    logs = (stretch_logs_table(world, plans["training"], keep["training"], sc.stretches)
+            if sc.stretches else logs_table(world, plans["training"]))
+    write_table(logs, out / "logs.csv")
+    m = plans["mapping"]
     write_trajectories(
-        {
-            (int(ts), RIG_ID): p
-            for ts, p in zip(
-                plans["mapping"].timestamps, plans["mapping"].rig_from_world, strict=True
-            )
-        },
+        {(int(m.timestamps[i]), RIG_ID): m.rig_from_world[i] for i in keep["mapping"]},
         out / "truth" / "mapping_trajectories.txt",
     )
     result: dict[str, Path] = {}
@@ -140,15 +171,16 @@ def generate(
         for name in names:
             plan = plans[name]
             path = out / name
-            todo = _missing_images(path, plan)
+            todo = _missing_images(path, keep[name])
             if frames is not None and name in frames:
                 todo = sorted(set(todo) & set(frames[name]))
             if todo:
                 if pool is None:
                     setup = RenderSetup(world, rig, plans, EPOCH, seed, width, height)
-                    pool = FramePool(setup, default_workers() if workers is None else workers)
+                    pool = FramePool(setup, default_workers() if workers is None else workers,
+                                     executor=executor, scheduler=scheduler)
                 _render_traverse(pool, name, path, todo, progress)
-            _write_kapture(path, rig, plan, name)
+            _write_kapture(path, rig, plan, name, keep[name])
             result[name] = path
     finally:
         if pool is not None:
@@ -196,9 +228,9 @@ def _check_resumable(scene_json: Path, desc: dict) -> None:
         )
 
 
-def _missing_images(path: Path, plan: TraversePlan) -> list[int]:
+def _missing_images(path: Path, keep: np.ndarray) -> list[int]:
     root = path / "sensors" / "records_data"
-    return [i for i in range(len(plan.s)) if not frame_rendered(root, i)]
+    return [int(i) for i in keep if not frame_rendered(root, int(i))]
 
 
 def _render_traverse(pool: FramePool, name: str, path: Path, todo: list[int], progress: bool):
@@ -220,13 +252,15 @@ def _render_traverse(pool: FramePool, name: str, path: Path, todo: list[int], pr
     )
 
 
-def _write_kapture(path: Path, rig, plan: TraversePlan, name: str) -> None:
+def _write_kapture(path: Path, rig, plan: TraversePlan, name: str, keep: np.ndarray) -> None:
+    """The traverse's frames ``keep`` (their images keep the frame index of the whole plan)."""
     frames = []
-    for i, ts in enumerate(plan.timestamps):
+    for i in keep:
+        i = int(i)
         g = plan.gnss[i]
         frames.append(
             Frame(
-                timestamp=int(ts),
+                timestamp=int(plan.timestamps[i]),
                 images={c: image_name(c, i) for c in CAMERA_NAMES},
                 rig_from_world=plan.written_rig_from_world[i],
                 gnss=None if not np.isfinite(g).all() else g.copy(),
@@ -266,6 +300,27 @@ def logs_table(world: World, training: TraversePlan) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["log", "env", "s_start_m", "s_end_m"])
 
 
+def stretch_logs_table(
+    world: World, training: TraversePlan, keep: np.ndarray, stretches
+) -> pd.DataFrame:
+    """One row per stretch (named by its log): its extent as distance along the written
+    training frames ``keep`` (the route the selection is learned on, which jumps across the
+    gaps between stretches), :data:`STRETCH_EDGE_M` beyond its first and last frame."""
+    dist = route_arclength(training.positions[keep])
+    s = training.s[keep]
+    rows, end = [], 0.0
+    for a, b in stretches:
+        idx = np.flatnonzero((s >= a) & (s <= b))
+        if len(idx) == 0:
+            continue
+        lg = world.log_at(0.5 * (a + b))
+        lo = max(end, float(dist[idx[0]]) - STRETCH_EDGE_M)
+        end = float(dist[idx[-1]]) + STRETCH_EDGE_M
+        rows.append({"log": lg.name, "env": lg.env, "s_start_m": round(lo, 3),
+                     "s_end_m": round(end, 3)})
+    return pd.DataFrame(rows, columns=["log", "env", "s_start_m", "s_end_m"])
+
+
 def _pose_json(p):
     return {
         "qw_qx_qy_qz": [round(float(v), 9) for v in p.qvec],
@@ -296,10 +351,13 @@ def scene_description(
     names: list[str],
     size: tuple[int, int],
     gnss_sigma: float,
+    keep: dict[str, np.ndarray] | None = None,
 ) -> dict:
     """The contents of scene.json: the world's logs, slices and effects, the rig, the error
-    models and each traverse's plan (``names``: the traverses being generated)."""
-    return {
+    models and each traverse's plan (``names``: the traverses being generated; ``keep``: the
+    frames written of each, default all)."""
+    keep = keep or {n: np.arange(len(p.s)) for n, p in plans.items()}
+    desc = {
         "format_version": FORMAT_VERSION,
         "world_version": WORLD_VERSION,
         "generator": "placecam.synth",
@@ -314,7 +372,7 @@ def scene_description(
             {"log": lg.name, "env": lg.env, "s_start_m": lg.s0, "s_end_m": lg.s1}
             for lg in world.logs
         ],
-        "slices": _slices_json(world, sc.slice_m),
+        "slices": _slices_json(world, sc.slice_m, sc.stretches),
         "rig": _rig_json(rig, size),
         "mapping_pose_error_sigma": {
             "position_m_xyz": SLAM_POS_SIGMA_M,
@@ -324,23 +382,39 @@ def scene_description(
         "gnss_sigma_m": gnss_sigma,
         "jpeg_quality": JPEG_QUALITY,
         "effects": world.effects(),
-        "traverses": {name: _traverse_json(name, plan, names) for name, plan in plans.items()},
+        "traverses": {
+            name: _traverse_json(name, plan, names, keep[name]) for name, plan in plans.items()
+        },
     }
+    if sc.stretches:  # what is rendered of the route: the stretches, in centreline s
+        desc["stretches"] = [
+            {"log": world.log_at(0.5 * (a + b)).name, "env": world.log_at(0.5 * (a + b)).env,
+             "s_start_m": a, "s_end_m": b, "mapping_margin_m": STRETCH_MAP_MARGIN_M}
+            for a, b in sc.stretches
+        ]
+    return desc
 
 
-def _slices_json(world: World, slice_m: float) -> list[dict]:
-    """Each log cut into equal slices of about ``slice_m`` (at least one per log)."""
+def _slices_json(world: World, slice_m: float, stretches=()) -> list[dict]:
+    """Each log (or each stretch, with ``stretches``) cut into equal slices of about
+    ``slice_m`` (at least one per log or stretch), in route centreline s."""
+    parts = [(lg.name, lg.s0, lg.s1) for lg in world.logs]
+    if stretches:
+        parts = [(world.log_at(0.5 * (a + b)).name, a, b) for a, b in stretches]
     slices = []
-    for lg in world.logs:
-        n = max(1, int(round((lg.s1 - lg.s0) / slice_m)))
-        edges = np.linspace(lg.s0, lg.s1, n + 1)
-        for k in range(n):
+    counts: dict[str, int] = {}
+    for log_name, s0, s1 in parts:
+        n = max(1, int(round((s1 - s0) / slice_m)))
+        edges = np.linspace(s0, s1, n + 1)
+        for j in range(n):
+            k = counts.get(log_name, 0)
+            counts[log_name] = k + 1
             slices.append(
                 {
-                    "log": lg.name,
+                    "log": log_name,
                     "slice": k,
-                    "s_start_m": round(float(edges[k]), 3),
-                    "s_end_m": round(float(edges[k + 1]), 3),
+                    "s_start_m": round(float(edges[j]), 3),
+                    "s_end_m": round(float(edges[j + 1]), 3),
                 }
             )
     return slices
@@ -368,11 +442,12 @@ def _rig_json(rig, size: tuple[int, int]) -> dict:
     }
 
 
-def _traverse_json(name: str, plan: TraversePlan, names: list[str]) -> dict:
-    """One traverse's plan: frames, conditions, lanes, GNSS dropouts, the vehicles met."""
-    return {
+def _traverse_json(name: str, plan: TraversePlan, names: list[str], keep: np.ndarray) -> dict:
+    """One traverse's plan: frames, conditions, lanes, GNSS dropouts, the vehicles met;
+    ``keep``: the frames written (with stretches, also the ranges of plan indices written)."""
+    out = {
         "generated": name in names,
-        "frames": int(len(plan.s)),
+        "frames": int(len(keep)),
         "conditions": CONDITIONS[name],
         "epoch": EPOCH[name],
         "s_range_m": [round(float(plan.s[0]), 3), round(float(plan.s[-1]), 3)],
@@ -393,12 +468,26 @@ def _traverse_json(name: str, plan: TraversePlan, names: list[str]) -> dict:
         if name == "mapping"
         else "exact ground truth",
     }
+    if len(keep) != len(plan.s):
+        out["planned_frames"] = int(len(plan.s))
+        out["written_frame_ranges"] = _index_ranges(keep)
+    return out
+
+
+def _index_ranges(idx: np.ndarray) -> list[list[int]]:
+    """Sorted indices as [first, last] runs of consecutive values."""
+    if len(idx) == 0:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.r_[idx[0], idx[cut + 1]]
+    ends = np.r_[idx[cut], idx[-1]]
+    return [[int(a), int(b)] for a, b in zip(starts, ends, strict=True)]
 
 
 def planned_route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray:
     """Route position (centreline s) of each frame of a traverse, from the generator's plan."""
     key = (scene["scenario"], scene["seed"], scene.get("length_m_argument"), scene["gnss_sigma_m"])
-    s = _planned_s(*key)[name]
+    s = _planned_s(*key)[name]  # the frames written (a stretch scenario's: those in stretches)
     if len(s) != n:
         raise InputError(f"{name}: {n} frames on disk but {len(s)} planned", out_dir)
     return s
@@ -406,5 +495,6 @@ def planned_route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray
 
 @functools.lru_cache(maxsize=4)
 def _planned_s(scenario: str, seed: int, length_m, gnss_sigma_m: float) -> dict:
-    _, _, plans = build(scenario, seed, length_m, gnss_sigma_m)
-    return {k: p.s for k, p in plans.items()}
+    sc, _, plans = build(scenario, seed, length_m, gnss_sigma_m)
+    keep = kept_frames(sc, plans)
+    return {k: p.s[keep[k]] for k, p in plans.items()}
