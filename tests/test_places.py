@@ -90,3 +90,18 @@ def test_places_never_span_a_jump_between_recorded_stretches():
     idx, _, _ = assign_places(pl, np.array([[95.0, 0.0, 0.0], [905.0, 0.0, 0.0]]))
     assert pl.s_end[idx[0]] <= 100 + 1e-9 and pl.s_start[idx[1]] >= gap_end - 1e-9
     assert make_places(Route(straight(201))).n == 17  # one stretch: as before
+
+
+def test_figure_5_cuts_the_gaps_between_recorded_stretches_out():
+    """Place centres of two stretches 800 m apart are drawn one place stride apart, with the
+    cut between them, so a 500 m demo is not lost on a 10 km axis."""
+    from placecam.report.figures import _cut_gaps, _with_breaks
+
+    s = np.array([20.0, 30.0, 40.0, 920.0, 930.0])
+    x, cuts = _cut_gaps(s, 10.0)
+    np.testing.assert_allclose(x, [20.0, 30.0, 40.0, 50.0, 60.0])
+    np.testing.assert_allclose(cuts, [45.0])
+    xb, yb = _with_breaks(x, np.arange(5.0), cuts)
+    assert np.isnan(yb[3]) and xb[3] == 45.0 and len(xb) == 6
+    x1, c1 = _cut_gaps(np.arange(20.0, 200.0, 10.0), 10.0)  # one stretch: unchanged
+    assert len(c1) == 0 and x1[0] == 20.0

@@ -61,20 +61,41 @@ def per_place_recall(ev: Evaluation, policy: str, level: int = 0) -> pd.Series:
     return pf.groupby("place_id")[f"recalled_{level}"].mean() * 100.0
 
 
+def _cut_gaps(s: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Place centres ``s`` with the gaps of a route recorded in stretches cut out (a jump of
+    more than two place strides shrinks to one stride): (positions, where each cut lies)."""
+    d = np.diff(s)
+    gap = d > 2 * width
+    shrink = np.concatenate([[0.0], np.cumsum(np.where(gap, d - width, 0.0))])
+    x = s - shrink
+    return x, x[1:][gap] - width / 2
+
+
+def _with_breaks(x: np.ndarray, y: np.ndarray, cuts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``x, y`` with a NaN at each cut, so a step line does not run across it."""
+    if not len(cuts):
+        return x, y
+    i = np.searchsorted(x, cuts)
+    return np.insert(x, i, cuts), np.insert(np.asarray(y, float), i, np.nan)
+
+
 def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     """Figure 5 over the whole route, in metres: the camera chosen per place (the static
     camera of each slice drawn behind it), and the query recall per place of the static and
-    the dynamic camera at the tightest tolerance; slice boundaries as vertical lines."""
+    the dynamic camera at the tightest tolerance; slice boundaries as vertical lines. A route
+    recorded in stretches is drawn with the gaps between them cut out (dashed lines)."""
     t = sel.table
     cams = sel.cameras
-    s = sel.places.centre_s
-    width = max(float(np.median(np.diff(s))) if len(s) > 1 else 10.0, 1e-3)
+    s_route = sel.places.centre_s
+    width = max(float(np.median(np.diff(s_route))) if len(s_route) > 1 else 10.0, 1e-3)
+    s, cuts = _cut_gaps(s_route, width)
     fig, axes = plt.subplots(2, 1, figsize=(10.0, 5.5), sharex=True,
                              gridspec_kw={"height_ratios": [1, 1.6]})
     ci = pd.Index(cams).get_indexer(t["chosen_camera"])
     static = pd.Index(cams).get_indexer([sel.static_by_slice.get(int(k), sel.global_static)
                                          for k in t["slice_id"]])
-    axes[0].step(s, static, where="mid", color=FAIL_COLOUR, lw=1.2, label="static (per slice)")
+    axes[0].step(*_with_breaks(s, static, cuts), where="mid", color=FAIL_COLOUR, lw=1.2,
+                 label="static (per slice)")
     axes[0].scatter(s, ci, marker="s", s=9, color="#1f3b8f", label="dynamic (chosen)", zorder=3)
     fb = t["fallback"].to_numpy(bool)
     if fb.any():
@@ -87,14 +108,20 @@ def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     axes[0].set_title(f"Camera per place, and query recall per place at {tol}")
     for pol, colour, lw in (("static", "#aaaaaa", 3.0), ("dynamic", OK_COLOUR, 1.3)):
         rec = per_place_recall(ev, pol).reindex(t["place_id"]).to_numpy()
-        axes[1].step(s, rec, where="mid", color=colour, lw=lw, label=POLICY_NAMES[pol])
+        axes[1].step(*_with_breaks(s, rec, cuts), where="mid", color=colour, lw=lw,
+                     label=POLICY_NAMES[pol])
     axes[1].set_ylim(-2, 102)
     axes[1].set_ylabel("recall per place (%)")
     axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    edges = np.interp(sel.segmentation.slices["s_start_m"].to_numpy()[1:], s_route, s)
+    edges = [e for e in edges if not len(cuts) or np.abs(cuts - e).min() > width]  # at a cut
     for ax in axes:
-        for edge in sel.segmentation.slices["s_start_m"].to_numpy()[1:]:
+        for edge in edges:
             ax.axvline(edge, color="#cccccc", lw=0.8, zorder=0)
-    axes[-1].set_xlabel("position along the route (m)")
+        for cut in cuts:
+            ax.axvline(cut, color="#888888", lw=0.8, ls="--", zorder=0)
+    axes[-1].set_xlabel("position along the route (m)" if not len(cuts) else
+                        "position along the recorded stretches (m; dashed: a gap cut out)")
     axes[-1].set_xlim(float(s.min()) - width, float(s.max()) + width)
     return _save(fig, path)
 
