@@ -277,3 +277,18 @@ def count_localized_frames(monkeypatch, die_after: int | None = None) -> list[in
     counting.unpatched = orig
     monkeypatch.setattr(FrameLocalizer, "localize", counting)
     return calls
+
+
+def assert_same_features(a_h5: Path, b_h5: Path) -> None:
+    """Two features files hold the same images with the same keypoints and descriptors."""
+    import h5py
+
+    from placecam import features
+
+    with h5py.File(a_h5, "r") as fa, h5py.File(b_h5, "r") as fb:
+        names = features.list_images(fa)
+        assert names and names == features.list_images(fb)
+        for n in names:
+            x, y = features.read_features(fa, n), features.read_features(fb, n)
+            assert np.array_equal(x["keypoints"], y["keypoints"])
+            assert np.array_equal(x["descriptors"], y["descriptors"])

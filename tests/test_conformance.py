@@ -179,3 +179,13 @@ def test_kapture_round_trip_loses_nothing(world, tmp_path):
             assert len(a) == len(b) and sorted(map(str, a)) == sorted(map(str, b)), attr
     t1 = read_traverse(q)
     assert len(t1.cameras) == 20 and sum(len(f.images) for f in t1.frames) == 20
+
+
+def test_a_pairs_file_with_scores_on_some_lines_only_is_refused(tmp_path):
+    from placecam.localization.pairs_file import read_pairs
+
+    path = tmp_path / "pairs.txt"
+    path.write_text("FL/001000.png, FL/000003.png, 0.9\nFL/001000.png, FL/000004.png\n")
+    with pytest.raises(InputError, match=r"pairs.txt: the pairs of FL/001000.png have a score "
+                                         r"on some lines and none on others"):
+        read_pairs(path)

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from kapture_fixtures import case, default_cameras, make_traverse, make_world
+from kapture_fixtures import assert_same_features, case, default_cameras, make_traverse, make_world
 from placecam import features
 from placecam.errors import InputError, StageError
 
@@ -73,11 +73,7 @@ def test_parallel_extraction_gives_the_same_features(tmp_path):
     make_traverse(tmp_path / "t", world, np.arange(4.0), cameras=cams, gnss_sigma=None)
     a = features.extract_traverse(tmp_path / "t", tmp_path / "a.h5", workers=1, progress=False)
     b = features.extract_traverse(tmp_path / "t", tmp_path / "b.h5", workers=2, progress=False)
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        for n in features.list_images(fa):
-            x, y = features.read_features(fa, n), features.read_features(fb, n)
-            assert np.array_equal(x["keypoints"], y["keypoints"])
-            assert np.array_equal(x["descriptors"], y["descriptors"])
+    assert_same_features(a, b)
 
 
 def test_kapture_features_import_keeps_keypoints_and_float_descriptors(tmp_path):

@@ -215,7 +215,7 @@ def test_statistics_hloc_does_not_give_are_nan(world, tmp_path):
 def test_hloc_logs_give_correspondences_and_inliers_and_a_failed_pnp_is_a_failure(world, tmp_path):
     q = world["query"]
     failed = q.frames[10].images["SL"]  # hloc wrote the retrieved image's pose for it
-    logs = write_hloc_logs(tmp_path / "poses.txt_logs.pkl", q, world["qcams"], pnp_failed={failed},
+    write_hloc_logs(tmp_path / "poses.txt_logs.pkl", q, world["qcams"], pnp_failed={failed},
                            skip=world["skip"])
     poses = tmp_path / "poses.txt"
     poses.write_text(world["poses"].read_text())
@@ -233,7 +233,6 @@ def test_hloc_logs_give_correspondences_and_inliers_and_a_failed_pnp_is_a_failur
     assert int(df["success"].sum()) == N * 2 - len(MISSING) - 1
     none = import_hloc_results(poses, q.root, tmp_path / "n.parquet", logs=None)
     assert none["num_inliers"].isna().all() and int(none["success"].sum()) == N * 2 - len(MISSING)
-    assert logs.exists()
 
 
 def test_statistics_of_older_and_clustered_hloc_logs():

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from kapture_fixtures import default_cameras, make_traverse, make_world
+from kapture_fixtures import assert_same_features, default_cameras, make_traverse, make_world
 from placecam import features
 from placecam.errors import InputError
 from placecam.localization import matching
@@ -76,11 +76,7 @@ def test_parallel_xfeat_extraction_gives_the_same_features(street, tmp_path):
     conf = {"extractor": "xfeat", "max_keypoints": 256}
     a = features.extract_traverse(street, tmp_path / "a.h5", conf=conf, workers=1, progress=False)
     b = features.extract_traverse(street, tmp_path / "b.h5", conf=conf, workers=2, progress=False)
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        for n in features.list_images(fa):
-            x, y = features.read_features(fa, n), features.read_features(fb, n)
-            assert np.array_equal(x["keypoints"], y["keypoints"])
-            assert np.array_equal(x["descriptors"], y["descriptors"])
+    assert_same_features(a, b)
 
 
 def test_resize_maps_learned_keypoints_back_to_full_resolution(street):

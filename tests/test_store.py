@@ -133,7 +133,6 @@ def test_a_half_life_in_days_weights_each_sample_by_its_capture_time(tmp_path):
     w = 0.5 ** ((newest - cap) / DAY_US / 7.0)
     want = expected_cost_exact(e[None], weights=w[None])[0]
     assert sel.table["cost_B"].iloc[0] == pytest.approx(want, rel=1e-12)
-    assert w.max() == pytest.approx(1.0, rel=1e-6) and w.min() == pytest.approx(0.25, rel=1e-6)
 
 
 def test_an_older_traverse_folded_late_is_weighted_by_its_own_time(tmp_path):

@@ -137,14 +137,13 @@ def synth(*, out: str | Path, scenario: str = "demo", seed: int = 0, length_m: f
     from .utils.executor import executor_spec
 
     executor_spec(executor, scheduler, workers or 1)
-    dist = {} if executor in (None, "local") else {"executor": executor, "scheduler": scheduler}
 
     if scenario not in SCENARIOS:
         raise InputError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}",
                          "scenario")
     trav = generate(out, scenario=scenario, seed=seed, length_m=length_m, size=size,
                     traverses=traverses, progress=progress, gnss_sigma_m=gnss_sigma_m,
-                    workers=workers, **dist)
+                    workers=workers, executor=executor, scheduler=scheduler)
     out = Path(out)
     paths = {**trav, "scene": out / "scene.json", "logs": out / "logs.csv"}
     return SynthResult(paths={k: Path(v) for k, v in paths.items()},

@@ -38,7 +38,7 @@ import pandas as pd
 from . import features as features_mod
 from .data.dataset import Traverse
 from .data.kapture_results import write_kapture_results
-from .data.results import results_frame, validate_results
+from .data.results import ERROR_FRAMES, results_frame, validate_results
 from .data.time_groups import group_frames, rig_motion
 from .errors import InputError
 from .features import quiet_colmap
@@ -56,11 +56,9 @@ from .utils.executor import Task, WorkerSetup, chunks, executor_spec, open_execu
 from .utils.fileio import os_error, write_table
 from .utils.fingerprint import identity
 from .utils.parallel import limit_blas_threads, one_blas_thread, single_blas_thread
-from .utils.validate import positive
 
 log = logging.getLogger(__name__)
 
-ERROR_FRAMES = ("rig", "camera")
 
 default_conf: dict = {
     "top_k": 8,  # map images retrieved per query image (8 vs 3: +8 points of recall for a
@@ -194,7 +192,7 @@ def _frame_priors(query: Traverse, maps: MapImages, conf: dict, mapping_dir: Pat
     try:
         with single_blas_thread():  # small products: one BLAS thread is faster when busy
             return priors.frame_priors(query, priors.PriorInputs(
-                maps=maps, mapping_features=mapping_features, query_features=qf,
+                maps=maps, mapping_features=mapping_features,
                 mapping_dir=mapping_dir, index_path=out.parent / "retrieval_index.h5",
                 query_descriptors=qd), conf)
     finally:
@@ -223,9 +221,8 @@ def plan(*, maps_dir: Path, mapping_dir: Path | None, query_dir: Path,
         raise InputError(f"must be 'rig' or 'camera', got {error_frame!r}", "error_frame")
     if not mapping_features.exists():
         raise InputError("mapping features file not found", mapping_features)
-    tolerance = positive(conf["time_tolerance_us"], "localize.time_tolerance_us", integer=True,
-                         allow_zero=True)
-    query = group_frames(read_traverse(query_dir), tolerance)
+    query = group_frames(read_traverse(query_dir), conf["time_tolerance_us"],
+                         "localize.time_tolerance_us")
     mapping = read_traverse(mapping_dir) if mapping_dir is not None else None
     cam_from_rig = dict(query.cam_from_rig or (mapping.cam_from_rig if mapping else {}))
     cams = _check_cameras(cameras, query)

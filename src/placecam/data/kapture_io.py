@@ -14,6 +14,7 @@ too (its rows would carry no error).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -127,11 +128,12 @@ class _Checked:
         return {s for s, t in self.sensor_type.items() if t == "camera"}
 
 
-def kapture_camera_models() -> list[str]:
+@functools.cache
+def kapture_camera_models() -> tuple[str, ...]:
     """The camera models both kapture and placecam (pycolmap) know, in COLMAP's order."""
     import kapture
 
-    return [m for m in CAMERA_MODEL_NUM_PARAMS if m in kapture.CameraType.__members__]
+    return tuple(m for m in CAMERA_MODEL_NUM_PARAMS if m in kapture.CameraType.__members__)
 
 
 def _check_sensors(path: Path) -> _Checked:

@@ -15,6 +15,8 @@ from ..errors import InputError
 from ..utils.fileio import read_table
 
 GPNP = "gpnp"
+# The pose a camera row's errors are measured on: the vehicle (rig) or the camera itself.
+ERROR_FRAMES = ("rig", "camera")
 POSE_COLUMNS = ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]
 STAT_COLUMNS = ["num_keypoints", "num_matches_3d", "num_inliers", "inlier_ratio"]
 RESULT_COLUMNS = [

@@ -38,17 +38,24 @@ import pandas as pd
 
 from ..data.dataset import Traverse
 from ..data.kapture_io import check_kapture_text, read_traverse
-from ..data.results import GPNP, POSE_COLUMNS, RESULT_COLUMNS, failure_row, validate_results
+from ..data.results import (
+    ERROR_FRAMES,
+    GPNP,
+    POSE_COLUMNS,
+    RESULT_COLUMNS,
+    failure_row,
+    validate_results,
+)
 from ..errors import InputError
 from ..localization.frame import FrameJob, estimate_errors, pose_columns, rig_ground_truth
+from ..localization.priors import PRIOR_KINDS
 from ..utils.fileio import write_table
 from ..utils.geometry import Pose, pose_errors
 
 log = logging.getLogger(__name__)
 
 # Which coarse prior served a localization (the results table's ``prior`` column).
-PRIORS = ("gnss", "gnss+retrieval", "global_features", "retrieval", "pairs", "oracle", "unknown")
-ERROR_FRAMES = ("rig", "camera")
+PRIORS = (*PRIOR_KINDS, "unknown")
 NAN_STATS = {"num_keypoints": np.nan, "num_matches_3d": np.nan, "num_inliers": np.nan,
              "inlier_ratio": np.nan, "runtime_s": np.nan}
 TABLE_COLUMNS = [*RESULT_COLUMNS, "error", "frame", "prior"]

@@ -229,7 +229,7 @@ class FrameLocalizer:
             return failure_row(trav, ts, cam, error=f"{name}: {bad_size}",
                                runtime_s=time.perf_counter() - t0)
         p2, p3, _ = correspondences(feats, self.maps[cam], job.prior, self.conf,
-                                    job.candidates.get(cam) if job.prior_kind else None)
+                                    job.candidates.get(cam))
         est = pnp.estimate_pose(p2, p3, self.ctx.cameras[cam], self.conf["pnp"])
         dt = time.perf_counter() - t0
         corr[cam] = (p2, p3, dt, len(feats["keypoints"]))

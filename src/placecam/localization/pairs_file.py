@@ -36,12 +36,15 @@ def read_pairs(path: str | Path) -> dict[str, list[tuple[str, float]]]:
         if (q, m) in seen:
             continue
         seen.add((q, m))
-        out.setdefault(q, []).append((m, score if score is not None else None))
+        out.setdefault(q, []).append((m, score))
     if not out:
         raise InputError("the pairs file holds no pairs", path)
     for q, lst in out.items():
         if all(s is None for _, s in lst):
             out[q] = [(m, 1.0 / (1 + r)) for r, (m, _) in enumerate(lst)]
+        elif any(s is None for _, s in lst):
+            raise InputError(f"the pairs of {q} have a score on some lines and none on others",
+                             path)
         else:
             out[q] = sorted(((m, float(s)) for m, s in lst), key=lambda t: -t[1])
     return out

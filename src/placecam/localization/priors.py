@@ -40,6 +40,7 @@ import pandas as pd
 from ..data.dataset import Traverse
 from ..errors import InputError
 from .maps import MapImages
+from .pairs import nearest_images
 
 log = logging.getLogger(__name__)
 
@@ -73,12 +74,12 @@ class Prior:
 
 @dataclass
 class PriorInputs:
-    """What a prior may draw on besides the query: the map images, both features files, the
-    mapping dataset (for its global features) and where to keep a retrieval index."""
+    """What a prior may draw on besides the query: the map images, the mapping features, the
+    mapping dataset (for its global features), where to keep a retrieval index and how to get
+    a query image's descriptors."""
 
     maps: MapImages
     mapping_features: Path
-    query_features: Path | None
     mapping_dir: Path | None
     index_path: Path
     query_descriptors: Callable[[str, str], np.ndarray]  # (image name, path) -> [N x D]
@@ -170,8 +171,7 @@ def _nearest(query: Traverse, maps: MapImages, pos: np.ndarray, k: int, dims: in
                 pool = maps.pools.get(cam)
                 if pool is None or not len(pool):
                     continue
-                dist = np.linalg.norm(maps.centers[pool, :dims] - pos[i, :dims][None], axis=1)
-                d[cam] = pool[np.lexsort((np.arange(len(dist)), dist))[:k]]
+                d[cam] = pool[nearest_images(pos[i, :dims], maps.centers[pool, :dims], k)]
         out.append(d)
     return out
 
@@ -248,11 +248,6 @@ def write_retrieval_recall(results: Path, out_dir: Path) -> Path | None:
 # ---------------------------------------------------------------------------------------------
 # The image-based priors: each returns, per frame and camera, candidate rows and their scores.
 
-def _top(scores: np.ndarray, pool: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    order = np.lexsort((np.arange(len(scores)), -scores))[:k]
-    return pool[order], scores[order]
-
-
 def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
     from .pairs_file import check_pairs, read_pairs
 
@@ -264,11 +259,12 @@ def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
     maps = inputs.maps
     row = {n: r for r, n in enumerate(maps.names)}
     check_pairs(pairs, {n for fr in query.frames for n in fr.images.values()}, set(row), path)
+    pools = {cam: set(rows.tolist()) for cam, rows in maps.pools.items()}
     cand, scores = [], []
     for fr in query.frames:
         c, s = {}, {}
         for cam, name in fr.images.items():
-            pool = set(maps.pools.get(cam, ()))
+            pool = pools.get(cam, set())
             got = [(row[m], sc) for m, sc in pairs.get(name, ()) if row[m] in pool][:k]
             if got:
                 c[cam] = np.array([g[0] for g in got], np.int64)
@@ -278,9 +274,9 @@ def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
     return cand, scores
 
 
-def _by_similarity(query: Traverse, maps: MapImages, vec_of: Callable[[str, str], np.ndarray],
-                   db: np.ndarray, k: int):
-    """Candidates by the cosine similarity of one vector per image (rows of ``db``)."""
+def _query_index(query: Traverse, maps: MapImages, index, features_of, k: int):
+    """Per frame and camera, the ``k`` candidates ``index.query`` gives an image's features
+    (``features_of(name, path)``; None: the image has none) among its camera's pool."""
     cand, scores = [], []
     for fr in query.frames:
         c, s = {}, {}
@@ -288,10 +284,11 @@ def _by_similarity(query: Traverse, maps: MapImages, vec_of: Callable[[str, str]
             pool = maps.pools.get(cam)
             if pool is None or not len(pool):
                 continue
-            v = vec_of(name, str(query.image_path(fr, cam)))
-            if v is None:
+            x = features_of(name, str(query.image_path(fr, cam)))
+            if x is None or not len(x):
                 continue
-            c[cam], s[cam] = _top(db[pool] @ v, pool, k)
+            rows, sc = index.query(x, k, among=pool)
+            c[cam], s[cam] = np.asarray(rows, np.int64), np.asarray(sc, np.float64)
         cand.append(c)
         scores.append(s)
     return cand, scores
@@ -322,42 +319,22 @@ def _global_type(query: Traverse, inputs: PriorInputs, conf: dict, required: boo
 
 
 def _from_global(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
-    from .retrieval import read_global_features
+    from .retrieval import GlobalFeatureIndex, read_global_features
 
     gtype = _global_type(query, inputs, conf, required=True)
-    m_names, m_vecs, _ = read_global_features(inputs.mapping_dir, gtype)
+    index = GlobalFeatureIndex.from_kapture(inputs.mapping_dir, gtype, names=inputs.maps.names)
     q_names, q_vecs, _ = read_global_features(query.root, gtype)
-    if m_vecs.shape[1] != q_vecs.shape[1]:
-        raise InputError(f"global features {gtype!r}: the mapping's are {m_vecs.shape[1]}-d, "
-                         f"the query's {q_vecs.shape[1]}-d", query.root)
-    mrow = {n: r for r, n in enumerate(m_names)}
-    missing = [n for n in inputs.maps.names if n not in mrow]
-    if missing:
-        raise InputError(f"global features {gtype!r} missing for {len(missing)} map images "
-                         f"({', '.join(missing[:3])})", inputs.mapping_dir)
-    db = m_vecs[[mrow[n] for n in inputs.maps.names]]
+    if index.vectors.shape[1] != q_vecs.shape[1]:
+        raise InputError(f"global features {gtype!r}: the mapping's are "
+                         f"{index.vectors.shape[1]}-d, the query's {q_vecs.shape[1]}-d",
+                         query.root)
     qrow = {n: r for r, n in enumerate(q_names)}
-    return _by_similarity(query, inputs.maps,
-                          lambda n, _p: q_vecs[qrow[n]] if n in qrow else None, db, k)
+    return _query_index(query, inputs.maps, index,
+                        lambda n, _p: q_vecs[qrow[n]] if n in qrow else None, k)
 
 
 def _from_retrieval(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
-    index = _index(inputs, conf)
-    cand, scores = [], []
-    for fr in query.frames:
-        c, s = {}, {}
-        for cam, name in fr.images.items():
-            pool = inputs.maps.pools.get(cam)
-            if pool is None or not len(pool):
-                continue
-            d = inputs.query_descriptors(name, str(query.image_path(fr, cam)))
-            if d is None or not len(d):
-                continue
-            rows, sc = index.query(d, k, among=pool)
-            c[cam], s[cam] = np.asarray(rows, np.int64), np.asarray(sc, np.float64)
-        cand.append(c)
-        scores.append(s)
-    return cand, scores
+    return _query_index(query, inputs.maps, _index(inputs, conf), inputs.query_descriptors, k)
 
 
 def _rerank(prior: Prior, query: Traverse, inputs: PriorInputs, conf: dict, k: int,

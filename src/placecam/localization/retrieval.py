@@ -55,6 +55,7 @@ from ..errors import InputError
 from ..utils.conf import merge_conf
 from ..utils.fileio import atomic_write
 from ..utils.fingerprint import identity
+from .matching import normalize_descriptors
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +189,7 @@ def _prep(desc: np.ndarray, rootsift: bool) -> np.ndarray:
     x = np.asarray(desc, np.float32)
     if desc.dtype == np.uint8 and rootsift:
         return np.sqrt(x / np.maximum(x.sum(1, keepdims=True), 1e-12))
-    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+    return normalize_descriptors(x)
 
 
 def _assign(x: np.ndarray, centers: np.ndarray) -> np.ndarray:

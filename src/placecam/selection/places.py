@@ -159,12 +159,9 @@ def make_places(route: Route, conf: PlaceConfig | None = None, source: str = "<r
             f"the training traverse is {L:.1f} m long, shorter than one place ({conf.length_m:g} m)",
             source,
         )
-    if len(parts) == 1:
-        starts = np.arange(0.0, L - conf.length_m + 1e-6, conf.stride_m)
-    else:
-        starts = np.concatenate([route.s[a] + np.arange(
-            0.0, route.s[b - 1] - route.s[a] - conf.length_m + 1e-6, conf.stride_m)
-            for a, b in parts])
+    starts = np.concatenate([route.s[a] + np.arange(
+        0.0, route.s[b - 1] - route.s[a] - conf.length_m + 1e-6, conf.stride_m)
+        for a, b in parts])  # one part (route.s[0] = 0, route.s[-1] = L): as before
     if not len(starts):
         raise InputError(f"no stretch of the training traverse is as long as one place "
                          f"({conf.length_m:g} m)", source)

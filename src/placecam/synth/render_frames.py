@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PlacecamError
+from ..utils.executor import chunks
 from ..utils.fileio import atomic_write
 from ..utils.parallel import die_with_parent
 from .conditions import (
@@ -197,7 +198,7 @@ class FramePool:
         """Render frames ``todo`` of traverse ``name`` into ``root``; ``on_done(n)`` per block."""
         for c in CAMERA_NAMES:
             (root / c).mkdir(parents=True, exist_ok=True)
-        blocks = [todo[k : k + FRAMES_PER_TASK] for k in range(0, len(todo), FRAMES_PER_TASK)]
+        blocks = chunks(todo, FRAMES_PER_TASK)
         if self.spec.kind == "dask":
             self._run_dask(name, blocks, root, on_done)
             return

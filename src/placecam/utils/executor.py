@@ -24,7 +24,6 @@ not a :class:`~placecam.errors.PlacecamError` is raised as a ``StageError`` nami
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
@@ -32,12 +31,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 from ..errors import InputError, PlacecamError, StageError
+from .parallel import THREAD_VARS
 
 log = logging.getLogger(__name__)
 
 EXECUTORS = ("local", "dask")
 RETRIES = 1  # extra runs of a task that raised (a worker that dies is the scheduler's)
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass(frozen=True)
@@ -260,7 +259,7 @@ def _connect(spec: ExecutorSpec, env: dict[str, str]):
                              f"scheduler {spec.scheduler}") from exc
     cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
                            dashboard_address=None, silence_logs=logging.ERROR,
-                           env={k: "1" for k in _THREAD_VARS} | env)
+                           env={k: "1" for k in THREAD_VARS} | env)
     client = Client(cluster)
     client._placecam_cluster = cluster
     return client
@@ -288,8 +287,3 @@ def chunks(items: list, size: int) -> list[list]:
     """``items`` in consecutive chunks of at most ``size``."""
     size = max(1, int(size))
     return [items[k:k + size] for k in range(0, len(items), size)]
-
-
-def worker_pids(client) -> dict[str, int]:
-    """The process id of each Dask worker (address -> pid)."""
-    return client.run(os.getpid)

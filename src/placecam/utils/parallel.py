@@ -15,7 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
 PR_SET_PDEATHSIG = 1  # prctl(2)
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 _BLAS_SETTERS = ("openblas_set_num_threads", "scipy_openblas_set_num_threads64_",
                  "scipy_openblas_set_num_threads", "openblas_set_num_threads64_")
 
@@ -116,7 +116,7 @@ def process_pool(workers: int, initializer=None, initargs=(), context: str | Non
     """
     import multiprocessing
 
-    extra = {k: "1" for k in _THREAD_VARS} | dict(env or {})
+    extra = {k: "1" for k in THREAD_VARS} | dict(env or {})
     old = {k: os.environ.get(k) for k in extra}
     try:
         os.environ.update(extra)
