@@ -5,7 +5,7 @@
 Data: the test fixtures' textured street (tests/kapture_fixtures.py), a 4-camera rig at
 320x240, a 14-frame map and ``--frames`` query frames whose features are precomputed, so a
 task is matching + PnP + GPnP (what localization costs per image once features exist). Each
-configuration runs ``--repeats`` times; the medians are reported (the machine is shared).
+configuration runs ``--repeats`` times, local and Dask in turn; the medians are reported.
 Dask runs on a LocalCluster started once per worker count (its start-up is reported apart);
 the chunk size (frames per task) is measured at 2 workers. The per-task overhead is the
 median wall time of 200 empty tasks through the executor, per task.
@@ -80,9 +80,10 @@ def _overhead(spec) -> float:
 
 
 def main() -> None:
+    import dask
     from distributed import Client, LocalCluster
 
-    from placecam.utils.executor import executor_spec
+    from placecam.utils.executor import LOCAL_CLUSTER_CONFIG, executor_spec
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=24)
@@ -95,15 +96,19 @@ def main() -> None:
     wall: dict[tuple[str, int], float] = {}
     rows = []
     for w in (1, 2):
-        wall["local", w] = med(_timed_run(d, w, "local", None, 4) for _ in range(a.repeats))
         ov_local = med(_overhead(executor_spec("local", None, w)) for _ in range(a.repeats))
         t0 = time.perf_counter()
-        with LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as c, Client(c):
+        with dask.config.set(LOCAL_CLUSTER_CONFIG), LocalCluster(
+                n_workers=w, threads_per_worker=1, processes=True,
+                dashboard_address=None) as c, Client(c):  # as placecam starts its own
             start = time.perf_counter() - t0
             addr = c.scheduler_address
             _timed_run(d, w, "dask", addr, 4)  # warm the workers' imports
-            wall["dask", w] = med(_timed_run(d, w, "dask", addr, 4) for _ in range(a.repeats))
+            runs: dict[str, list[float]] = {"local": [], "dask": []}
+            for _ in range(a.repeats):  # in turn, so that the machine's load falls on both
+                runs["local"].append(_timed_run(d, w, "local", None, 4))
+                runs["dask"].append(_timed_run(d, w, "dask", addr, 4))
+            wall["local", w], wall["dask", w] = med(runs["local"]), med(runs["dask"])
             ov_dask = med(_overhead(executor_spec("dask", addr, w)) for _ in range(a.repeats))
             chunks = {}
             if w == 2:
@@ -116,6 +121,9 @@ def main() -> None:
         over = wall["dask", w] / wall["local", w] - 1
         rows.append((f"Dask total overhead against the local pool, {w} worker(s)",
                      f"{100 * over:+.1f} %", "<= 5 %", "yes" if over <= 0.05 else "no"))
+        over_s = (wall["dask", w] + start) / wall["local", w] - 1  # a stage starts its own
+        rows.append((f"the same with the LocalCluster's start-up counted, {w} worker(s)",
+                     f"{100 * over_s:+.1f} %", "<= 5 %", "yes" if over_s <= 0.05 else "no"))
         rows.append((f"per-task overhead, {w} worker(s): local pool / Dask",
                      f"{1e3 * ov_local:.2f} ms / {1e3 * ov_dask:.2f} ms", "-", "-"))
         rows.append((f"LocalCluster start-up, {w} worker(s) (once per stage)", f"{start:.1f} s",
@@ -130,7 +138,7 @@ def main() -> None:
                  f"{wall['local', 1] / wall['local', 2]:.2f}x / "
                  f"{wall['dask', 1] / wall['dask', 2]:.2f}x", "-", "-"))
     write_result("executor", f"Executors: localization of {a.frames} frames x 4 cameras, "
-                 f"medians of {a.repeats} runs (2 shared cores: other jobs run beside)", rows)
+                 f"medians of {a.repeats} runs", rows)
     print("per-image s:", np.round(per_image, 4))
 
 

@@ -60,9 +60,9 @@ def main() -> None:
         update_store(store, res, fr, traverse_id=f"t{i:03d}")
     fill = time.perf_counter() - t0
     res, fr = traverse_tables(a.traverses, a.length_m)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rep = update_store(store, res, fr, traverse_id=f"t{a.traverses:03d}")
-    t_update = time.perf_counter() - t0
+    t_update, c_update = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     again = update_store(store, res, fr, traverse_id=f"t{a.traverses:03d}")
     t_noop = time.perf_counter() - t0
@@ -70,18 +70,19 @@ def main() -> None:
     for name, kw in (("select (paper: no half-life)", {}),
                      ("select --half-life-days 90", {"half_life_days": 90.0}),
                      ("select --half-life-traverses 10", {"half_life_traverses": 10.0})):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sel = select_from_store(store, store / "selection", **kw)
-        timings[name] = time.perf_counter() - t0
+        timings[name] = (time.perf_counter() - t0, time.process_time() - c0)
     size = sum(p.stat().st_size for p in store.rglob("*.parquet")) / 2**20
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"store of {a.traverses} traverses x {a.length_m / 1000:g} km, {len(CAMERAS)} cameras: "
           f"filled in {fill:.1f} s ({fill / a.traverses:.2f} s per traverse), {size:.1f} MiB of "
           f"parquet, {sel.places.n} places")
-    print(f"| step | seconds |\n|---|---|\n| update (traverse {a.traverses + 1}, {rep.n_rows} rows, "
-          f"{rep.status}) | {t_update:.2f} |\n| update again ({again.status}) | {t_noop:.2f} |")
-    for k, v in timings.items():
-        print(f"| {k} | {v:.2f} |")
+    print(f"| step | seconds | CPU seconds |\n|---|---|---|\n| update (traverse "
+          f"{a.traverses + 1}, {rep.n_rows} rows, {rep.status}) | {t_update:.2f} | "
+          f"{c_update:.2f} |\n| update again ({again.status}) | {t_noop:.2f} | |")
+    for k, (v, c) in timings.items():
+        print(f"| {k} | {v:.2f} | {c:.2f} |")
     print(f"peak RSS of the process: {rss:.0f} MiB")
 
 

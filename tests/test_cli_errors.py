@@ -26,7 +26,7 @@ def run_cli(args: list[str], capsys) -> tuple[int, str]:
 
 CASES = {
     "synth unknown scenario": (["synth", "--out", "{tmp}/s", "--scenario", "nope"],
-                               r"^error: --scenario: unknown scenario 'nope'; known: tiny, demo, paper$"),
+                               r"^error: --scenario: unknown scenario 'nope'; known: tiny, demo, paper, paper_stretches, fleet_tiny, fleet$"),
     "synth bad size": (["synth", "--out", "{tmp}/s", "--size", "12x"],
                        r"^error: --size: must look like 640x480, got '12x'$"),
     "synth out is a file": (["synth", "--out", "{file}"],

@@ -47,7 +47,7 @@ CASES = {
     "unknown policy": ('[evaluate]\npolicies = ["dynamic", "best"]',
                        "evaluate.policies: unknown policies ['best']; known: random, static, "
                        "num3d, inliers, inlier_ratio, gpnp, dynamic, hybrid, oracle_place, "
-                       "oracle_frame"),
+                       "oracle_frame, gpnp_alone, gpnp_weighted, gpnp_best2"),
     "weak_cost -1": ("[evaluate]\nweak_cost = -1", "evaluate.weak_cost: must be a finite number > 0, got -1"),
     "typo in localize": ("[localize]\ntop_kk = 3", "localize: unknown option 'top_kk'; valid: "
                          + ", ".join(sorted(localize_defaults))),

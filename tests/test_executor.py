@@ -26,9 +26,10 @@ from placecam import features, localize, mapping
 from placecam.cli import main
 from placecam.errors import InputError
 from placecam.localization import checkpoint
-from placecam.utils.executor import executor_spec
+from placecam.utils.executor import LOCAL_CLUSTER_CONFIG, executor_spec
 
 distributed = pytest.importorskip("distributed")
+dask = pytest.importorskip("dask")
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +39,9 @@ def rig(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cluster():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as c, distributed.Client(c) as client:
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True,
+            dashboard_address=None) as c, distributed.Client(c) as client:
         yield c, client
 
 
@@ -121,8 +123,9 @@ def _transitions(client) -> list[tuple[str, str, str]]:
 def test_a_killed_worker_loses_only_its_in_flight_frames(rig, long_query, tmp_path):
     query, ref = long_query
     p = _plan(rig, query, tmp_path / "dask.parquet")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as c, distributed.Client(c) as client:
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True,
+            dashboard_address=None) as c, distributed.Client(c) as client:
         res: dict = {}
         th = threading.Thread(target=lambda: res.update(done=localize.run(
             p, 2, False, executor="dask", scheduler=c.scheduler_address, chunk=1)))
@@ -220,3 +223,19 @@ def test_the_executor_setting_is_checked_where_it_is_set():
     with pytest.raises(InputError, match="x.toml: executor: must be 'local' or 'dask'"):
         config_from_dict({"executor": "slurm"}, "x.toml")
 
+
+
+def _malloc_trim(_state) -> str | None:
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_placecams_own_local_cluster_leaves_the_malloc_trim_threshold_unset(monkeypatch):
+    """Dask's nanny would start workers with MALLOC_TRIM_THRESHOLD_=65536, which made
+    localization 25 % slower in the worker (docs/scaling.md); placecam's own cluster leaves it
+    unset (a value in the caller's environment is the caller's choice, and is kept)."""
+    from placecam.utils.executor import Task, open_executor
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with open_executor(executor_spec("dask", None, 1), None, 2) as ex:
+        got = [r for _, r in ex.completed([Task("env", _malloc_trim)])]
+    assert got == [None]

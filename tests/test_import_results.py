@@ -194,7 +194,10 @@ def test_hloc_poses_are_scored_on_the_rig_pose_with_the_known_errors(world, tmp_
     np.testing.assert_allclose(ok["t_err_m"], want["t_err_m"], atol=1e-9)
     np.testing.assert_allclose(ok["r_err_deg"], want["r_err_deg"], atol=1e-6)
     assert (ok["frame"] == "rig").all() and (df["prior"] == "unknown").all()
-    assert pd.read_parquet(tmp_path / "r.parquet").equals(df)
+    def plain(t):  # values as Python objects, every missing value None (dtypes aside)
+        return t.astype(object).where(t.notna(), None)
+
+    pd.testing.assert_frame_equal(plain(pd.read_parquet(tmp_path / "r.parquet")), plain(df))
 
 
 def test_a_query_image_without_a_pose_is_a_recorded_failure(world, tmp_path):

@@ -293,6 +293,25 @@ def test_a_bad_results_value_is_an_error_naming_the_file_and_the_row(case, tmp_p
     assert raises(read_results, path) == f"{path}: {want}"
 
 
+def test_multi_camera_rows_are_known_to_a_camera_check_but_an_unknown_camera_is_not(tmp_path):
+    """GPnP variant and subset rows (localize.gpnp_variants / gpnp_subsets) pass the check
+    against the selection's cameras; a camera outside them is still an error naming it."""
+    def add(df, cam):
+        extra = df[df["camera"] == "A"].assign(camera=cam)
+        return pd.concat([df, extra], ignore_index=True)
+
+    path = results_csv(tmp_path)
+    df = pd.read_csv(path)
+    for cam in ("gpnp", "gpnp_alone", "gpnp_weighted", "gpnp-A-B"):
+        df = add(df, cam)
+    df.to_csv(path, index=False)
+    got = read_results(path, cameras=["A", "B"])
+    assert sorted(set(got["camera"])) == ["A", "B", "gpnp", "gpnp-A-B", "gpnp_alone",
+                                          "gpnp_weighted"]
+    add(df, "C").to_csv(path, index=False)
+    assert "unknown cameras ['C']" in raises(read_results, path, cameras=["A", "B"])
+
+
 def test_an_empty_results_table_is_an_error_not_zero_recall(tmp_path):
     path = tmp_path / "res.csv"
     path.write_text("traverse,timestamp,camera,success,t_err_m,r_err_deg\n")

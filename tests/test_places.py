@@ -105,3 +105,13 @@ def test_figure_5_cuts_the_gaps_between_recorded_stretches_out():
     assert np.isnan(yb[3]) and xb[3] == 45.0 and len(xb) == 6
     x1, c1 = _cut_gaps(np.arange(20.0, 200.0, 10.0), 10.0)  # one stretch: unchanged
     assert len(c1) == 0 and x1[0] == 20.0
+
+
+@pytest.mark.parametrize("mode", ["distance", "frames"])
+def test_a_route_recorded_only_in_stretches_shorter_than_a_place_is_an_error(mode):
+    """Three 30-frame stretches 500 m apart: 90 frames in all (more than one 40-frame place),
+    but no stretch holds a place; both modes say so instead of returning zero places."""
+    parts = [straight(30) + np.array([600.0 * k, 0.0, 0.0]) for k in range(3)]
+    with pytest.raises(InputError, match="no stretch of the training traverse") as exc:
+        make_places(Route(np.concatenate(parts)), PlaceConfig(mode=mode), source="train")
+    assert "train" in str(exc.value)

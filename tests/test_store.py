@@ -224,3 +224,18 @@ def test_api_update_returns_the_report_and_its_paths(tmp_path, files):
     r = api.update(store=tmp_path, results=files["res"], frames=files["fr"], traverse_id="d1")
     assert r.report.status == "added" and r.report.n_frames == 401
     assert r.paths["manifest"].exists() and (r.paths["partition"] / "part-0.parquet").exists()
+
+
+def test_recency_weights_halve_per_half_life_and_a_duplicated_gpnp_row_is_an_error(tmp_path):
+    from placecam.selection.store import Recency, traverse_ages
+
+    r = Recency(half_life_days=7.0)
+    assert r.extra == "capture_us"
+    np.testing.assert_allclose(r.weights(age_us=np.array([0, 7, 14]) * DAY_US), [1, 0.5, 0.25])
+    assert Recency(half_life_traverses=2.0).weights(age_traverses=np.array([4.0]))[0] == 0.25
+    assert Recency().weights(age_us=np.array([1.0])) is None
+    assert traverse_ages({"b": 5, "a": 5, "c": 9}) == {"c": 0, "b": 1, "a": 2}
+    res, fr = traverse(0.1, 0.3)
+    g = res[res.camera == "A"].iloc[[3, 3]].assign(camera="gpnp")
+    with pytest.raises(InputError, match=r"duplicate timestamp 3 for camera 'gpnp'"):
+        update_store(tmp_path, pd.concat([res, g], ignore_index=True), fr)

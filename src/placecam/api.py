@@ -354,6 +354,73 @@ def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, 
     return EvaluateResult(paths, ev)
 
 
+@dataclass
+class ArmsResult:
+    """``arms``: the lambda sweep of the arm selection with the policies on the same axes."""
+
+    paths: dict[str, Path]
+    study: object  # placecam.evaluate.ArmStudy
+
+
+def arms(*, train_results: str | Path, train_frames: str | Path, query_results: str | Path,
+         query_frames: str | Path, out: str | Path, cameras: list[str] | None = None,
+         lambdas: list[float] | None = None, budgets: list[float] | None = None,
+         compute: str = "cameras", costs: str | Path | dict | None = None,
+         logs: str | Path | None = None, conf: SelectionConfig | None = None,
+         eval_conf: EvalConfig | None = None, time_tolerance_us: int = 0) -> ArmsResult:
+    """Arms beyond one camera (docs/selection.md): per place the arm minimizing expected cost
+    + lambda x compute (``compute``: "cameras" or "seconds") at each of ``lambdas``, and the
+    cheapest arm within each of ``budgets``, learned on training results holding every arm
+    and evaluated on the query's, with the paper's policies as points on the same axes.
+    ``costs``: arms' compute costs (a CSV or {arm: {cameras_localized, seconds_per_frame}})
+    where the results give none. Writes ``points.csv``, ``front.csv`` and ``pareto.png``."""
+    from .data.frames import read_frames
+    from .data.results import read_results
+    from .evaluate import DEFAULT_LAMBDAS, arm_study
+    from .report.pareto import plot_pareto
+    from .selection.arms import ArmConfig, read_arm_costs
+    from .selection.places import read_logs
+    from .utils.fileio import write_table
+
+    aconf = ArmConfig(compute=compute, selection=conf or SelectionConfig())
+    given = read_arm_costs(costs) if isinstance(costs, (str, Path)) else costs
+    st = arm_study(read_results(train_results), read_frames(train_frames, time_tolerance_us),
+                   read_results(query_results), read_frames(query_frames, time_tolerance_us),
+                   cameras=cameras, lambdas=DEFAULT_LAMBDAS if lambdas is None else lambdas,
+                   budgets=budgets or (), arm_conf=aconf, eval_conf=eval_conf,
+                   logs=read_logs(logs) if logs else None, costs=given,
+                   source=str(query_results))
+    o = Path(out)
+    paths = {"points": write_table(st.points, o / "points.csv"),
+             "front": write_table(st.front, o / "front.csv"),
+             "figure": plot_pareto(st.points, o / "pareto.png")}
+    return ArmsResult(paths, st)
+
+
+@dataclass
+class ReplayResult:
+    """``replay``: one row per (traverse index, policy) of the fleet's counterfactual replay."""
+
+    paths: dict[str, Path]
+    table: pd.DataFrame
+
+
+def replay(*, traverses: list, conf=None, logs: str | Path | pd.DataFrame | None = None,
+           out: str | Path | None = None) -> ReplayResult:
+    """Replay the fleet-learning policies over a sequence of traverses
+    (``placecam.fleet.replay.FleetTraverse``, each localized with every arm): recall, failed
+    slices and cameras per frame per traverse index and policy (docs/fleet_learning.md).
+    ``conf``: a ``ReplayConfig``; ``out``: a CSV to write the table to (None: not written)."""
+    from .fleet.replay import replay as replay_fleet
+    from .selection.places import read_logs
+    from .utils.fileio import write_table
+
+    lg = read_logs(logs) if isinstance(logs, (str, Path)) else logs
+    table = replay_fleet(traverses, conf, lg)
+    paths = {"replay": write_table(table, Path(out))} if out is not None else {}
+    return ReplayResult(paths, table)
+
+
 def report(*, exp_dir: str | Path, conf: ExperimentConfig | None = None,
            title: str | None = None) -> ReportResult:
     """(Re)build ``report.html`` of an experiment folder from what its stages wrote
@@ -379,6 +446,34 @@ def run_experiment(*, conf: ExperimentConfig, out: str | Path, echo=print,
     out = Path(out)
     path = run(conf, out, echo=echo, dry_run=dry_run)
     return ExperimentResult({"report": path, "run": out / "run.json"}, out, path)
+
+
+def run_fleet(*, conf: ExperimentConfig, fleet=None, out: str | Path, echo=print,
+              dry_run: bool = False) -> ExperimentResult:
+    """Every stage of a fleet experiment (docs/fleet.md) in one resumable folder: the drives
+    over the years, every arm localized on each, the policies replayed (``fleet/replay.csv``),
+    the report. ``fleet``: a :class:`placecam.fleet.run.FleetConfig` (None: its defaults);
+    ``conf`` and ``fleet`` together come from :func:`placecam.fleet.run.load_fleet_config`."""
+    from .fleet.run import FleetConfig
+    from .fleet.run import run_fleet as run
+
+    out = Path(out)
+    path = run(conf, fleet or FleetConfig(), out, echo=echo, dry_run=dry_run)
+    return ExperimentResult({"report": path, "replay": out / "fleet" / "replay.csv",
+                             "run": out / "run.json"}, out, path)
+
+
+def fleet_report(*, exp_dir: str | Path, title: str | None = None) -> ReportResult:
+    """(Re)build the page ``report.html`` of a fleet experiment folder from its replay."""
+    from .report.fleet import build_fleet_report
+
+    exp = Path(exp_dir)
+    replay_csv = exp / "fleet" / "replay.csv"
+    if not replay_csv.exists():
+        raise InputError("no fleet/replay.csv: not a fleet experiment folder, or its replay "
+                         "stage has not run", exp)
+    path = build_fleet_report(exp, pd.read_csv(replay_csv), title=title or "placecam fleet")
+    return ReportResult({"report": path}, path)
 
 
 def evaluate_results(results, frames, selection, out_dir, policies=None, seed=None, conf=None):

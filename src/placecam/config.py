@@ -49,6 +49,85 @@ class DataConfig:
 
 
 @dataclass
+class CalibrationStudyConfig:
+    """``[ablation.calibration]``: the rig calibration of rigs.txt perturbed per level, maps and
+    localization re-run per level, every policy evaluated (docs/sensitivity.md)."""
+
+    rotation_deg: list[float] = field(default_factory=lambda: [0.0, 0.15, 0.5, 1.0, 2.0])
+    translation_cm: list[float] = field(default_factory=lambda: [0.0, 1.0, 3.0, 10.0])
+    levels: str = "grid"  # "grid": every rotation x translation; "axes": two sweeps via today's
+    seed: int = 0  # of the perturbation draw (the same draw, scaled per level)
+    # GPnP variants of the skew hypothesis, where the localizer has them (localize.gpnp_variants)
+    gpnp_variants: list[str] = field(default_factory=lambda: ["all", "alone", "weighted"])
+    gpnp_subsets: list[int] = field(default_factory=lambda: [2])
+
+    def __post_init__(self) -> None:
+        w = "ablation.calibration"
+        for k, top in (("rotation_deg", 45.0), ("translation_cm", 100.0)):
+            v = getattr(self, k)
+            if not isinstance(v, (list, tuple)) or not v:
+                raise InputError(f"must be a non-empty list of numbers, got {v!r}", f"{w}.{k}")
+            vals = [positive(x, f"{w}.{k}", allow_zero=True) for x in v]
+            if max(vals) > top or len(set(vals)) != len(vals):
+                raise InputError(f"levels must be distinct and at most {top:g}, got {v!r}",
+                                 f"{w}.{k}")
+            setattr(self, k, [float(x) for x in vals])
+        one_of(self.levels, ("grid", "axes"), f"{w}.levels")
+        self.seed = positive(self.seed, f"{w}.seed", integer=True, allow_zero=True)
+        for k in ("gpnp_variants", "gpnp_subsets"):
+            if not isinstance(getattr(self, k), (list, tuple)):
+                raise InputError("must be a list", f"{w}.{k}")
+        from . import localize
+
+        if hasattr(localize, "check_gpnp_conf"):  # the localizer's own check of the values
+            localize.check_gpnp_conf({"gpnp_variants": self.gpnp_variants,
+                                      "gpnp_subsets": self.gpnp_subsets}, w)
+
+
+@dataclass
+class TimeOffsetStudyConfig:
+    """``[ablation.time_offset]``: the query drive re-rendered with its cameras captured
+    ``offsets_ms`` apart (FL at t, FR t + d, SL t + 2d, SR t + 3d), localized with the offsets
+    known (interpolated) and ignored (simultaneous); synthetic data only."""
+
+    offsets_ms: list[float] = field(default_factory=lambda: [0.0, 10.0, 30.0, 60.0])
+    frame_step: int = 1  # every k-th query frame re-rendered and localized (1: all)
+
+    def __post_init__(self) -> None:
+        self.frame_step = positive(self.frame_step, "ablation.time_offset.frame_step",
+                                   integer=True)
+        w = "ablation.time_offset.offsets_ms"
+        v = self.offsets_ms
+        if not isinstance(v, (list, tuple)) or not v:
+            raise InputError(f"must be a non-empty list of numbers, got {v!r}", w)
+        vals = [positive(x, w, allow_zero=True) for x in v]
+        if max(vals) > 300.0 or len(set(vals)) != len(vals):
+            raise InputError(f"offsets must be distinct and at most 300 ms, got {v!r}", w)
+        self.offsets_ms = [float(x) for x in vals]
+
+@dataclass
+class AblationConfig:
+    """``[ablation]`` as a table: ``selection`` (today's ``ablation = true``: the selection's
+    sensitivity to p, h, x_max), the ``calibration`` and the ``time_offset`` studies."""
+
+    selection: bool = True
+    calibration: CalibrationStudyConfig | None = None
+    time_offset: TimeOffsetStudyConfig | None = None
+
+    def __post_init__(self) -> None:
+        boolean(self.selection, "ablation.selection")
+
+
+def ablation_setting(v) -> bool | AblationConfig:
+    """``ablation``: true / false, or a table (:class:`AblationConfig`)."""
+    if isinstance(v, AblationConfig):
+        return v
+    if isinstance(v, dict):  # run.json writes an absent study as null
+        return _build(AblationConfig, {k: x for k, x in v.items() if x is not None}, "ablation")
+    return boolean(v, "ablation")
+
+
+@dataclass
 class ExperimentConfig:
     name: str = "placecam experiment"
     seed: int = 0
@@ -56,7 +135,7 @@ class ExperimentConfig:
     executor: str = "local"  # "local" (a process pool of ``workers``) or "dask"
     scheduler: str | None = None  # dask: "tcp://host:8786"; None: a LocalCluster of ``workers``
     error_frame: str = "rig"  # errors of the vehicle (rig) pose, or of each camera's own
-    ablation: bool = True
+    ablation: bool | AblationConfig = True  # or [ablation] (AblationConfig)
     data: DataConfig = field(default_factory=DataConfig)
     features: dict = field(default_factory=dict)
     mapping: dict = field(default_factory=dict)
@@ -70,7 +149,7 @@ class ExperimentConfig:
         from .utils.executor import executor_spec
 
         executor_spec(self.executor, self.scheduler, self.workers)
-        boolean(self.ablation, "ablation")
+        self.ablation = ablation_setting(self.ablation)
         one_of(self.error_frame, ("rig", "camera"), "error_frame")
         for k in ("features", "mapping", "localize"):
             if not isinstance(getattr(self, k), dict):
@@ -78,6 +157,24 @@ class ExperimentConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def selection_ablation(self) -> bool:
+        """Whether the selection's ablation (p, h, x_max) runs."""
+        a = self.ablation
+        return a.selection if isinstance(a, AblationConfig) else bool(a)
+
+    @property
+    def time_offset_study(self) -> TimeOffsetStudyConfig | None:
+        """The ``[ablation.time_offset]`` study, if configured."""
+        a = self.ablation
+        return a.time_offset if isinstance(a, AblationConfig) else None
+
+    @property
+    def calibration_study(self) -> CalibrationStudyConfig | None:
+        """The ``[ablation.calibration]`` study, if configured."""
+        a = self.ablation
+        return a.calibration if isinstance(a, AblationConfig) else None
 
 
 def _build(cls, d: dict, where: str):
@@ -100,6 +197,8 @@ _SUBCONFIGS = {
     (ExperimentConfig, "evaluate"): EvalConfig,
     (SelectionConfig, "places"): PlaceConfig,
     (SelectionConfig, "cost"): CostConfig,
+    (AblationConfig, "calibration"): CalibrationStudyConfig,
+    (AblationConfig, "time_offset"): TimeOffsetStudyConfig,
 }
 
 
@@ -138,6 +237,7 @@ def _check_stage_options(conf: ExperimentConfig) -> None:
     positive(loc["time_tolerance_us"], "localize.time_tolerance_us", integer=True, allow_zero=True)
     for k in ("pnp", "gpnp"):
         one_of(loc[k]["estimator"], ESTIMATORS, f"localize.{k}.estimator")
+    localize.check_gpnp_conf(loc)  # gpnp_variants, gpnp_subsets
 
 
 def config_from_dict(d: dict, source: str = "<config>") -> ExperimentConfig:
@@ -180,11 +280,18 @@ def load_config(path: str | Path) -> ExperimentConfig:
 
 
 def preset(name: str) -> ExperimentConfig:
-    """A packaged configuration: ``tiny``, ``demo`` or ``paper``."""
-    res = resources.files("placecam.configs").joinpath(f"{name}.toml")
+    """A packaged configuration (``tiny``, ``demo``, ``paper``, ``calibration``, ...); a fleet
+    preset (``fleet_tiny``, ``fleet``) is read by :func:`placecam.fleet.run.load_fleet_config`."""
+    pkg = resources.files("placecam.configs")
+    names = sorted(f.name[:-5] for f in pkg.iterdir() if f.name.endswith(".toml"))
+    res = pkg.joinpath(f"{name}.toml")
     if not res.is_file():
-        raise InputError(f"unknown preset {name!r} (tiny, demo, paper)")
-    return config_from_dict(tomllib.loads(res.read_text()), f"preset {name}")
+        raise InputError(f"unknown preset {name!r} (known: {', '.join(names)})")
+    d = tomllib.loads(res.read_text())
+    if "fleet" in d:
+        raise InputError(f"{name!r} is a fleet experiment: read it with "
+                         "placecam.fleet.run.load_fleet_config", f"preset {name}")
+    return config_from_dict(d, f"preset {name}")
 
 
 def as_plain(obj):

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .data.frames import sorted_with_ground_truth
-from .data.results import FAILURE_RECALL, GPNP, RECALL_THRESHOLDS
+from .data.results import FAILURE_RECALL, RECALL_THRESHOLDS
 from .errors import InputError
 from .selection.policies import (
     POLICY_NAMES,
@@ -30,6 +30,7 @@ from .selection.policies import (
     PolicyConfig,
     QueryContext,
     build_context,
+    default_policies,
     not_applicable,
     run_policies,
 )
@@ -134,7 +135,15 @@ def _choice_errors(ctx: QueryContext, ch: Choice) -> tuple[np.ndarray, np.ndarra
     run_all = ctx.runtime.sum(axis=1)
     run_one = np.where(ch.camera_idx >= 0, ctx.runtime[rows, ci], 0.0)
     sec = np.where(ch.n_localized > 1, run_all, run_one)
-    sec = np.where(ch.camera_idx == C, run_all + ctx.gpnp_runtime, sec)
+    # a gpnp row's runtime_s already holds its cameras' own times (frame.py); results from
+    # elsewhere may have none (0 here), and then the cameras' times are what is known
+    sec = np.where(ch.camera_idx == C, np.maximum(ctx.gpnp_runtime, run_all), sec)
+    if ctx.arms:  # the other multi-camera rows (index C + 1 + k): their own runtime
+        arm = ch.camera_idx > C
+        k = np.clip(ch.camera_idx - C - 1, 0, len(ctx.arms) - 1)
+        t = np.where(arm, ctx.arm_t_err[rows, k], t)
+        r = np.where(arm, ctx.arm_r_err[rows, k], r)
+        sec = np.where(arm, ctx.arm_runtime[rows, k], sec)
     return t, r, sec
 
 
@@ -181,7 +190,7 @@ def _on_route(selection: Selection, s: np.ndarray, d: np.ndarray, slice_id: np.n
 def _per_frame_table(ctx: QueryContext, choices: dict, conf: EvalConfig, slice_id, on_route,
                      s, seg: pd.DataFrame) -> pd.DataFrame:
     """One row per policy and frame: the camera it uses, its errors and recall flags."""
-    cam_names = np.array([*ctx.cameras, "gpnp", ""], dtype=object)
+    cam_names = np.array([*ctx.cameras, "gpnp", *ctx.arms, ""], dtype=object)
     parts = []
     for name, ch in choices.items():
         t, r, sec = _choice_errors(ctx, ch)
@@ -264,7 +273,7 @@ def evaluate(
     on_route = _on_route(selection, s, d, slice_id, frames_source or source)
     pconf = conf.policy_config()
     ctx = build_context(results, frames, selection, pconf, source)
-    names = conf.policies or list(POLICY_NAMES)
+    names = conf.policies or default_policies(ctx)
     notes = not_applicable(ctx, names)
     choices = run_policies(ctx, names)
     if not choices:
@@ -329,7 +338,9 @@ def camera_recall(ev: Evaluation, results: pd.DataFrame, threshold: int = 0) -> 
     synthetic world is calibrated with. ``results``: the query results table ``ev`` came from.
     Frames on the route only; a failed row, or no row at all, counts as a miss."""
     pf = ev.per_frame[ev.per_frame["on_route"]].drop_duplicates("timestamp")[["timestamp", "log"]]
-    single = results[results["camera"] != GPNP]
+    from .data.results import is_multi_camera
+
+    single = results[~results["camera"].map(is_multi_camera)]  # not gpnp, a variant or subset
     t, r = ev.conf.thresholds[threshold]
     ok = recall_flags(single["t_err_m"].to_numpy(), single["r_err_deg"].to_numpy(), [(t, r)])[:, 0]
     grid = (single[["timestamp", "camera"]].assign(ok=ok)
@@ -418,3 +429,171 @@ def failures_markdown(ev: Evaluation) -> str:
             continue
         lines.append(f"| {POLICY_NAMES.get(pol, pol)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+# ---- Arms beyond one camera (docs/selection.md, "Arms beyond one camera") ----------------
+
+def _arm_frames(name: str, ctx: QueryContext, arm_sel, conf: EvalConfig, where: dict) -> pd.DataFrame:
+    """The per-frame rows of one arm selection (the columns of :func:`_per_frame_table`):
+    each frame's place's arm, its errors, the cameras it localizes and its own runtime."""
+    from .selection.policies import policy_dynamic
+
+    idx = policy_dynamic(ctx).camera_idx  # the chosen arm of the frame's place
+    rows = np.arange(len(idx))
+    ci = np.clip(idx, 0, len(ctx.cameras) - 1)
+    t = np.where(idx >= 0, np.nan_to_num(ctx.t_err[rows, ci], nan=np.inf), np.inf)
+    r = np.where(idx >= 0, np.nan_to_num(ctx.r_err[rows, ci], nan=np.inf), np.inf)
+    comp = arm_sel.compute.set_index("arm").reindex(ctx.cameras)
+    n_loc = np.where(idx >= 0, comp["cameras_localized"].to_numpy(float)[ci], 0.0)
+    sec = np.where(idx >= 0, ctx.runtime[rows, ci], 0.0)
+    flags = recall_flags(t, r, conf.thresholds)
+    df = pd.DataFrame({
+        "policy": name, "timestamp": ctx.timestamps, "slice_id": where["slice_id"],
+        "on_route": where["on_route"], "s_m": where["s"], "place_id": ctx.place_idx,
+        "camera": np.array([*ctx.cameras, ""], dtype=object)[idx], "t_err_m": t, "r_err_deg": r,
+        "n_localized": n_loc, "seconds": sec,
+    })
+    for j in range(len(conf.thresholds)):
+        df[f"recalled_{j}"] = flags[:, j]
+    return df
+
+
+def evaluate_arm_selections(results: pd.DataFrame, frames: pd.DataFrame, selections: dict,
+                            conf: EvalConfig | None = None, source: str = "<query>",
+                            frames_source: str | None = None) -> Evaluation:
+    """Each arm selection (name -> :class:`placecam.selection.arms.ArmSelection`, all learned
+    on one training route) on query results holding every arm: recall per log and tolerance,
+    failed slices, and cameras localized and seconds per frame (``compute``)."""
+    conf = conf or EvalConfig()
+    if not selections:
+        raise InputError("no arm selection to evaluate", "arms")
+    frames, gt = sorted_with_ground_truth(frames, frames_source or source, "query")
+    base = next(iter(selections.values())).selection
+    check_slices_on_route(base)
+    s, d = base.places.route.project(gt)
+    slice_id = base.segmentation.slice_of(s)
+    on_route = _on_route(base, s, d, slice_id, frames_source or source)
+    where = {"slice_id": slice_id, "on_route": on_route, "s": s}
+    parts = []
+    for name, a in selections.items():
+        missing = sorted(set(a.arms) - set(results["camera"].astype(str)))
+        if missing:
+            raise InputError(f"arms {missing} have no row in the query results", source)
+        ctx = build_context(results, frames, a.selection, conf.policy_config(), source)
+        parts.append(_arm_frames(name, ctx, a, conf, where))
+    seg = base.segmentation.slices.set_index("slice_id")
+    per_frame = pd.concat(parts, ignore_index=True)
+    log_of_slice = np.array([*seg["log"].reindex(np.arange(len(seg))).to_numpy(), ""], dtype=object)
+    per_frame["log"] = log_of_slice[per_frame["slice_id"].to_numpy()]
+    pf = per_frame[per_frame["on_route"]]
+    labels = [threshold_label(t, r) for t, r in conf.thresholds]
+    names = list(selections)
+    sl = _slice_table(pf, seg, conf, len(labels))
+    comp = pf.groupby("policy", sort=False).agg(
+        cameras_per_frame=("n_localized", "mean"), seconds_per_frame=("seconds", "mean"),
+        frames=("timestamp", "size")).reindex(names).reset_index()
+    return Evaluation(per_frame, _summary_table(pf, base, names, labels), sl,
+                      _failure_table(sl, names, conf), comp, conf, {}, served_priors(results))
+
+
+def recall_column(t: float, r: float) -> str:
+    """The name of a recall column at tolerance (t m, r deg): ``recall_0.25_2``."""
+    return f"recall_{t:g}_{r:g}"
+
+
+def operating_points(ev: Evaluation, kind: str, lam: dict[str, float] | None = None) -> pd.DataFrame:
+    """One row per scored policy (or arm selection) of ``ev``: kind, name, lambda, recall (%)
+    over the route's frames per tolerance, failed slices (count and %) per tolerance, and
+    cameras localized and seconds per frame."""
+    pf = ev.per_frame[ev.per_frame["on_route"]]
+    names = list(dict.fromkeys(pf["policy"]))
+    out = pd.DataFrame({"kind": kind, "name": names,
+                        "label": [POLICY_NAMES.get(n, n) for n in names],
+                        "lambda": [(lam or {}).get(n, np.nan) for n in names]})
+    rec = pf.groupby("policy", sort=False)[[f"recalled_{j}" for j in range(len(ev.conf.thresholds))]].mean()
+    for j, (t, r) in enumerate(ev.conf.thresholds):
+        out[recall_column(t, r)] = 100.0 * rec[f"recalled_{j}"].reindex(names).to_numpy()
+    f = ev.failures
+    for j, (t, _r) in enumerate(ev.conf.thresholds):
+        fj = f[np.isclose(f["tolerance_m"], t)].set_index("policy").reindex(names)
+        out[f"failed_slices_{j}"] = fj["failed_slices"].to_numpy()
+        out[f"failed_slices_percent_{j}"] = fj["percent"].to_numpy()
+    comp = pf.groupby("policy", sort=False).agg(c=("n_localized", "mean"), s=("seconds", "mean"))
+    out["cameras_per_frame"] = comp["c"].reindex(names).to_numpy()
+    out["seconds_per_frame"] = comp["s"].reindex(names).to_numpy()
+    return out
+
+
+def pareto_front(points: pd.DataFrame, y: str = "failed_slices_percent_0",
+                 x: str = "cameras_per_frame", maximize: bool = False) -> pd.DataFrame:
+    """The points no other point beats on both axes (less ``x``, and less ``y``, or more with
+    ``maximize``), sorted by ``x``: along it, ``y`` only improves as ``x`` grows."""
+    p = points.dropna(subset=[x, y]).sort_values([x, y], ascending=[True, not maximize],
+                                                 kind="stable")
+    keep, best = [], -np.inf if maximize else np.inf
+    for i, v in zip(p.index, p[y].to_numpy(float)):
+        if (v > best) if maximize else (v < best):
+            keep.append(i)
+            best = v
+    return p.loc[keep].reset_index(drop=True)
+
+
+# The policies drawn with the arm selections (the paper's Table I rows, and the GPnP variants
+# where the results have them).
+PARETO_POLICIES = ["random", "static", "num3d", "inliers", "inlier_ratio", "gpnp", "dynamic",
+                   "gpnp_alone", "gpnp_weighted", "gpnp_best2"]
+DEFAULT_LAMBDAS = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
+
+
+@dataclass
+class ArmStudy:
+    """The lambda sweep (and budgets) of the arm selection with the paper's policies on the
+    same axes: ``points`` (:func:`operating_points`), ``front`` (the sweep's Pareto front of
+    failed slices at the first tolerance against cameras localized per frame)."""
+
+    points: pd.DataFrame
+    front: pd.DataFrame
+    arms: Evaluation
+    policies: Evaluation | None
+    selections: dict = field(default_factory=dict)
+
+
+def arm_study(train_results: pd.DataFrame, train_frames: pd.DataFrame,
+              query_results: pd.DataFrame, query_frames: pd.DataFrame, *,
+              cameras: list[str] | None = None, lambdas=DEFAULT_LAMBDAS, budgets=(),
+              arm_conf=None, eval_conf: EvalConfig | None = None, logs: pd.DataFrame | None = None,
+              costs: dict | None = None, policies: list[str] | None = None,
+              source: str = "<query>") -> ArmStudy:
+    """Learn the arm selection at each lambda (and budget) from training results holding every
+    arm, evaluate each on the query, and the paper's policies (a single-camera selection of
+    the same training) beside them."""
+    from dataclasses import replace
+
+    from .selection.arms import ArmConfig, arm_costs, choose_arms, rig_cameras
+    from .selection.table import build_selection
+
+    arm_conf = arm_conf or ArmConfig()
+    eval_conf = eval_conf or EvalConfig()
+    cams = cameras or rig_cameras(train_results["camera"])
+    ac = arm_costs(train_results, train_frames, cams, arm_conf.arms, arm_conf.selection, logs,
+                   costs, (arm_conf.compute_column,))
+    sels, kind, lam = {}, {}, {}
+    for v in lambdas:
+        n = f"lambda={float(v):g}"
+        sels[n] = choose_arms(ac, replace(arm_conf, lam=float(v), budget=None))
+        kind[n], lam[n] = "lambda", float(v)
+    for b in budgets:
+        n = f"budget={float(b):g}"
+        sels[n] = choose_arms(ac, replace(arm_conf, budget=float(b)))
+        kind[n] = "budget"
+    arm_ev = evaluate_arm_selections(query_results, query_frames, sels, eval_conf, source)
+    pts = operating_points(arm_ev, "lambda", lam)
+    pts["kind"] = pts["name"].map(kind)
+    pol_ev = None
+    if policies != []:
+        sel = build_selection(train_results, train_frames, cams, arm_conf.selection, logs)
+        pol_ev = evaluate(query_results, query_frames, sel,
+                          replace(eval_conf, policies=list(policies or PARETO_POLICIES)), source)
+        pts = pd.concat([operating_points(pol_ev, "policy"), pts], ignore_index=True)
+    front = pareto_front(pts[pts["kind"] == "lambda"])
+    return ArmStudy(pts, front, arm_ev, pol_ev, sels)

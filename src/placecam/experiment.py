@@ -340,10 +340,210 @@ def _ablation_stage(x: _Experiment) -> Path:
                       eval_conf=x.conf.evaluate)
         write_table(ab, ablation_csv)
 
-    if x.conf.ablation:
+    if x.conf.selection_ablation:
         x.run.stage("ablation", {"selection": x.conf.selection, "evaluate": x.conf.evaluate},
                     ["select", "localize_query"], [ablation_csv], make_ablation)
     return ablation_csv
+
+
+STUDY_TRAVERSES = ("mapping", "training", "query")  # what the calibration study re-runs
+
+
+def study_localize_conf(conf: dict, study) -> dict:
+    """The localization options of a calibration level: the experiment's, with the study's
+    GPnP variants where the localizer has them (``localize.gpnp_variants``)."""
+    from . import localize
+
+    out = dict(conf)
+    if "gpnp_variants" in localize.default_conf:
+        out.setdefault("gpnp_variants", list(study.gpnp_variants))
+        out.setdefault("gpnp_subsets", list(study.gpnp_subsets))
+    return out
+
+
+def _calibration_level_stages(x: _Experiment, level, study, loc_conf: dict) -> str:
+    """The stages of one calibration level (perturbed data, maps, localization of the
+    training and query drives, selection and evaluation); returns its last stage's name."""
+    from . import mapping
+    from .localize import localize_traverse
+    from .studies import rig_calibration as rc
+
+    conf, d = x.conf, x.exp / "calibration" / level.name
+    data = {t: d / "data" / t for t in STUDY_TRAVERSES}
+    scene = x.exp / "data" / "scene.json" if conf.data.source == "synth" else None
+    pre = f"calibration_{level.name}"
+    x.run.stage(f"{pre}_data", {"level": level, "seed": study.seed}, ["data"],
+                [data[t] / "sensors" / "rigs.txt" for t in data] + [d / "calibration.csv"],
+                lambda: rc.prepare_level({t: x.dirs[t] for t in data}, d, level, study.seed,
+                                         scene),
+                inputs={t: x.dirs[t] for t in data})
+    x.run.stage(f"{pre}_maps", conf.mapping, [f"{pre}_data", "features_mapping"],
+                [d / "maps" / "stats.json"],
+                lambda: mapping.build_maps(data["mapping"], x.feats["mapping"], d / "maps",
+                                           conf=conf.mapping or None, workers=conf.workers))
+    for t in ("training", "query"):
+        x.run.stage(f"{pre}_localize_{t}", {"conf": loc_conf, "frame": conf.error_frame},
+                    [f"{pre}_maps", f"features_{t}"], [d / "results" / f"{t}.parquet"],
+                    lambda t=t: localize_traverse(
+                        maps_dir=d / "maps", mapping_dir=data["mapping"], query_dir=data[t],
+                        query_features=x.feats[t], mapping_features=x.feats["mapping"],
+                        out=d / "results" / f"{t}.parquet", conf=loc_conf,
+                        workers=conf.workers, gpnp=t != "training", error_frame=conf.error_frame,
+                        progress=False, write_kapture=False))
+    x.run.stage(f"{pre}_evaluate", {"selection": conf.selection, "evaluate": conf.evaluate},
+                [f"{pre}_localize_training", f"{pre}_localize_query"], [d / "study.csv"],
+                lambda: _evaluate_level(x, d, data, level))
+    return f"{pre}_evaluate"
+
+
+def _evaluate_level(x: _Experiment, d: Path, data: dict[str, Path], level) -> None:
+    """A level's selection (learned on its training results) and evaluation, as its table."""
+    from .data.frames import frames_from_traverse
+    from .data.kapture_io import read_traverse
+    from .data.results import read_results
+    from .evaluate import evaluate
+    from .selection.table import learn_selection
+    from .studies.rig_calibration import level_table
+    from .utils.fileio import read_table, write_table
+
+    sel, _ = learn_selection(d / "results" / "training.parquet", data["training"], d,
+                             logs=x.logs, conf=x.conf.selection,
+                             time_tolerance_us=x.time_tolerance_us)
+    res = d / "results" / "query.parquet"
+    frames = frames_from_traverse(read_traverse(data["query"]),
+                                  time_tolerance_us=x.time_tolerance_us)
+    ev = evaluate(read_results(res), frames, sel, x.conf.evaluate, str(res))  # arms: every row
+    ev.save(d / "eval")
+    write_table(level_table(ev, read_table(res), level), d / "study.csv")
+
+
+def _calibration_stages(x: _Experiment) -> Path | None:
+    """The ``[ablation.calibration]`` study: every level's stages, then the study table and
+    its figures (``sensitivity/calibration.csv``, ``calibration_*.png``)."""
+    study = x.conf.calibration_study
+    if study is None:
+        return None
+    from .studies.rig_calibration import read_study, study_levels
+
+    levels = study_levels(study.rotation_deg, study.translation_cm, study.levels)
+    loc_conf = study_localize_conf(x.conf.localize, study)
+    last = [_calibration_level_stages(x, lv, study, loc_conf) for lv in levels]
+    out = x.exp / "sensitivity" / "calibration.csv"
+
+    def collect():
+        from .report.sensitivity import calibration_figures
+        from .utils.fileio import write_table
+
+        table = read_study([x.exp / "calibration" / lv.name / "study.csv" for lv in levels])
+        write_table(table, out)
+        calibration_figures(table, out.parent)
+
+    x.run.stage("calibration_study", {"levels": levels, "v": 1}, last, [out], collect)
+    return out
+
+
+
+def _time_offset_level_stages(x: _Experiment, offset_ms: float, loc_conf: dict,
+                              synced: Path) -> str:
+    """One time offset: the query's frames ``synced`` re-rendered (none for 0), their
+    features, the localization with the offsets known and ignored, the evaluation; returns
+    its last stage's name."""
+    from . import features
+    from .studies import time_offset as to
+
+    conf, d = x.conf, x.exp / "time_offset" / f"{offset_ms:g}ms"
+    pre = f"time_offset_{offset_ms:g}ms"
+    query, feats, deps = synced, x.feats["query"], ["maps", "features_query",
+                                                    "time_offset_frames"]
+    if offset_ms:
+        query, feats = d / "data" / "query_frames", d / "features" / "query.h5"
+        x.run.stage(f"{pre}_data", {"data": conf.data, "offset_ms": offset_ms},
+                    ["data", "time_offset_frames"], [query / "sensors" / "records_camera.txt"],
+                    lambda: to.render_offset_query(d / "data", offset_ms, conf.data,
+                                                   conf.workers, synced))
+        x.run.stage(f"{pre}_features", conf.features, [f"{pre}_data"], [feats],
+                    lambda: features.extract_traverse(query, feats, conf=conf.features or None,
+                                                      workers=conf.workers, replace=True,
+                                                      progress=False))
+        deps = ["maps", f"{pre}_features"]
+    variants = ["interpolated", "simultaneous"] if offset_ms else ["interpolated"]
+    x.run.stage(f"{pre}_localize", {"conf": loc_conf, "frame": conf.error_frame}, deps,
+                [d / "results" / f"{v}.parquet" for v in variants],
+                lambda: to.localize_variants(
+                    query=query, synced=synced, offset_ms=offset_ms, work=d,
+                    conf=loc_conf, maps_dir=x.maps, mapping_dir=x.dirs["mapping"],
+                    mapping_features=x.feats["mapping"], query_features=feats,
+                    workers=conf.workers, error_frame=conf.error_frame))
+    x.run.stage(f"{pre}_evaluate", {"evaluate": conf.evaluate}, ["select", f"{pre}_localize"],
+                [d / "study.csv"], lambda: _evaluate_offset(x, d, offset_ms, synced))
+    return f"{pre}_evaluate"
+
+
+def _evaluate_offset(x: _Experiment, d: Path, offset_ms: float, synced: Path) -> None:
+    """Each variant's evaluation with the experiment's selection on the study's frames
+    (``synced``), as rows of the study."""
+    import pandas as pd
+
+    from .data.frames import frames_from_traverse
+    from .data.kapture_io import read_traverse
+    from .data.results import read_results
+    from .evaluate import evaluate
+    from .studies.rig_calibration import level_table
+    from .utils.fileio import read_table, write_table
+
+    tables = []
+    for v in ("interpolated", "simultaneous"):
+        res = d / "results" / f"{v}.parquet"
+        if not res.exists():  # no offset: the cameras are synchronized, one run serves both
+            res = d / "results" / "interpolated.parquet"
+        frames = frames_from_traverse(read_traverse(synced))
+        ev = evaluate(read_results(res), frames,  # every arm row (GPnP variants, pairs)
+                      x.selection(), x.conf.evaluate, str(res))
+        tables.append(level_table(ev, read_table(res), {
+            "level": f"{offset_ms:g}ms", "offset_ms": offset_ms, "variant": v}))
+    write_table(pd.concat(tables, ignore_index=True), d / "study.csv")
+
+
+def _time_offset_stages(x: _Experiment) -> Path | None:
+    """The ``[ablation.time_offset]`` study: every offset's stages, then its table and
+    figures (``sensitivity/time_offset.csv``, ``time_offset_*.png``)."""
+    study = x.conf.time_offset_study
+    if study is None:
+        return None
+    from .studies.rig_calibration import read_study
+
+    cal = x.conf.calibration_study
+    loc_conf = study_localize_conf(x.conf.localize, cal) if cal else \
+        study_localize_conf(x.conf.localize, _default_calibration())
+    from .studies.time_offset import frame_subset
+
+    synced = x.exp / "time_offset" / "query_frames"
+    if study.frame_step == 1:
+        synced = x.dirs["query"]
+    x.run.stage("time_offset_frames", {"step": study.frame_step}, ["data"],
+                [synced / "sensors" / "records_camera.txt"],
+                lambda: frame_subset(x.dirs["query"], study.frame_step, synced))
+    last = [_time_offset_level_stages(x, d, loc_conf, synced) for d in study.offsets_ms]
+    out = x.exp / "sensitivity" / "time_offset.csv"
+
+    def collect():
+        from .report.sensitivity import time_offset_figures
+        from .utils.fileio import write_table
+
+        table = read_study([x.exp / "time_offset" / f"{d:g}ms" / "study.csv"
+                            for d in study.offsets_ms])
+        write_table(table, out)
+        time_offset_figures(table, out.parent)
+
+    x.run.stage("time_offset_study", {"offsets": study.offsets_ms, "v": 1}, last, [out],
+                collect)
+    return out
+
+
+def _default_calibration():
+    from .config import CalibrationStudyConfig
+
+    return CalibrationStudyConfig()
 
 
 def _make_report(x: _Experiment, ablation_csv: Path) -> Path:
@@ -351,7 +551,7 @@ def _make_report(x: _Experiment, ablation_csv: Path) -> Path:
 
     from .report import build_report
 
-    ab = pd.read_csv(ablation_csv) if x.conf.ablation and ablation_csv.exists() else None
+    ab = pd.read_csv(ablation_csv) if x.conf.selection_ablation and ablation_csv.exists() else None
     stats_file = x.maps / "stats.json"
     ms = json.loads(stats_file.read_text()) if stats_file.exists() else None
     return build_report(x.exp, {t: x.evaluation(t) for t in x.queries}, x.selection(),
@@ -363,7 +563,10 @@ def _make_report(x: _Experiment, ablation_csv: Path) -> Path:
 def _report_stage(x: _Experiment, ablation_csv: Path) -> Path:
     report = x.exp / "report.html"
     deps = ["select", *[f"evaluate_{t}" for t in x.queries]]
-    x.run.stage("report", {"v": 1}, deps + (["ablation"] if x.conf.ablation else []), [report],
+    deps += ["ablation"] if x.conf.selection_ablation else []
+    deps += ["calibration_study"] if x.conf.calibration_study is not None else []
+    deps += ["time_offset_study"] if x.conf.time_offset_study is not None else []
+    x.run.stage("report", {"v": 1}, deps, [report],
                 lambda: _make_report(x, ablation_csv))
     return report
 
@@ -409,6 +612,9 @@ def run_experiment(conf: ExperimentConfig, exp_dir: str | Path,
     _feature_and_map_stages(x)
     _localize_stages(x)
     _select_and_evaluate_stages(x)
-    report = _report_stage(x, _ablation_stage(x))
+    ablation_csv = _ablation_stage(x)
+    _calibration_stages(x)
+    _time_offset_stages(x)
+    report = _report_stage(x, ablation_csv)
     x.run.save()
     return report

@@ -4,7 +4,9 @@ multi-camera generalized PnP per timestamp (the paper's Multi-cam GPnP baseline)
 Per query image: the ``top_k`` map images of the same camera whose centres are nearest to the
 frame's prior position, 2D-2D matching, 2D-3D correspondences through the map's tracks, then
 PnP + LO-RANSAC + refinement (:mod:`placecam.localization.frame`). Per timestamp, all cameras'
-correspondences and the rig calibration give one rig pose (``camera = "gpnp"`` rows).
+correspondences and the rig calibration give one rig pose (``camera = "gpnp"`` rows), and,
+with ``gpnp_variants`` / ``gpnp_subsets``, the GPnP variants and camera subsets
+(``gpnp_alone``, ``gpnp_weighted``, ``gpnp-FL-SL``; docs/localization.md, "GPnP variants").
 
 Prior (:mod:`placecam.localization.priors`): GNSS, the datasets' global features, image
 retrieval over the mapping features, or a pairs file; the ground truth only when asked for
@@ -38,7 +40,7 @@ import pandas as pd
 from . import features as features_mod
 from .data.dataset import Traverse
 from .data.kapture_results import write_kapture_results
-from .data.results import ERROR_FRAMES, results_frame, validate_results
+from .data.results import ERROR_FRAMES, GPNP, is_multi_camera, results_frame, validate_results
 from .data.time_groups import group_frames, rig_motion
 from .errors import InputError
 from .features import quiet_colmap
@@ -76,9 +78,32 @@ default_conf: dict = {
     **matching.matcher_defaults(),
     "pnp": dict(pnp.default_conf),
     "gpnp": {**pnp.default_conf, "estimator": "poselib"},
+    # GPnP rows per frame (docs/localization.md, "GPnP variants"): "all" (camera "gpnp"),
+    # "alone" ("gpnp_alone": over the cameras whose own PnP succeeded), "weighted"
+    # ("gpnp_weighted": each camera's correspondences weighted by its own inlier ratio)
+    "gpnp_variants": ["all"],
+    # camera subset sizes: [2, 3] adds a GPnP row per pair and triple ("gpnp-FL-SL")
+    "gpnp_subsets": [],
     "features": dict(features_mod.default_conf),  # for query images not in the features file
     "cache_size": 256,  # map images whose descriptors and 3D points a worker keeps in memory
 }
+
+
+def check_gpnp_conf(conf: dict, where: str = "localize") -> None:
+    """``gpnp_variants``: a list of distinct values of "all", "alone", "weighted";
+    ``gpnp_subsets``: a list of distinct integers >= 2 (subset sizes)."""
+    from .data.results import GPNP_VARIANTS
+
+    v = conf.get("gpnp_variants", ["all"])
+    if not isinstance(v, (list, tuple)) or len(set(map(str, v))) != len(v) or any(
+            x not in GPNP_VARIANTS for x in v):
+        raise InputError(f"must be a list of distinct values of {', '.join(GPNP_VARIANTS)}, "
+                         f"got {v!r}", f"{where}.gpnp_variants")
+    k = conf.get("gpnp_subsets", [])
+    if not isinstance(k, (list, tuple)) or len(set(map(str, k))) != len(k) or any(
+            isinstance(x, bool) or not isinstance(x, int) or x < 2 for x in k):
+        raise InputError(f"must be a list of distinct subset sizes (integers >= 2), got {k!r}",
+                         f"{where}.gpnp_subsets")
 
 
 @dataclass
@@ -334,8 +359,9 @@ def assemble(p: Plan, done: dict[int, list[dict]], write_kapture: bool = True) -
     write_table(df, p.out)
     if p.prior is not None and p.map_images is not None:
         write_table(priors.prior_table(p.query, p.prior, p.map_images), p.prior_path)
-    if write_kapture:
-        write_kapture_results(df, p.query, p.out.parent / f"{p.out.stem}_kapture")
+    if write_kapture:  # the cameras and "gpnp" (the variants' and subsets' rows: the table)
+        kept = df[~df["camera"].map(is_multi_camera) | (df["camera"] == GPNP)]
+        write_kapture_results(kept, p.query, p.out.parent / f"{p.out.stem}_kapture")
     p.checkpoint_path.unlink(missing_ok=True)
     return df
 
@@ -361,6 +387,7 @@ def localize_traverse(
     Writes ``out`` (.parquet or .csv) and ``<stem>_kapture/``; returns the results table.
     """
     conf = merge_conf(default_conf, conf, "localize")
+    check_gpnp_conf(conf)
     executor_spec(executor, scheduler, workers)  # a bad setting fails before any work
     pl = plan(maps_dir=Path(maps_dir), mapping_dir=None if mapping_dir is None else Path(mapping_dir),
               query_dir=Path(query_dir), mapping_features=Path(mapping_features),

@@ -32,7 +32,7 @@ from .localization import matching, pairs
 from .localization.frame import size_mismatch
 from .localization.maps import write_index
 from .utils.conf import merge_conf
-from .utils.executor import Task, executor_spec, open_executor
+from .utils.executor import Task, WorkerSetup, executor_spec, open_executor
 from .utils.fileio import write_json
 from .utils.fingerprint import identity
 from .utils.geometry import to_rigid3d
@@ -286,9 +286,11 @@ def build_maps(
     todo = {n: g for n, g in groups.items()
             if not (n in stats["maps"] and (out_dir / n / "index.h5").exists())}
     tasks = [Task(name=f"map {n}", fn=_model_task, path=str(mapping_dir),
-                  args=(n, str(mapping_dir), str(features_h5), g, str(out_dir / n), conf))
+                  args=(n, str(features_h5), g, str(out_dir / n), conf))
              for n, g in todo.items()]
-    with open_executor(spec, None, len(tasks)) as ex:
+    # each worker reads the mapping dataset once (this process's copy where it is shared)
+    setup = WorkerSetup("mapping", _mapping_traverse, (str(mapping_dir),), (tr,), close=None)
+    with open_executor(spec, setup, len(tasks)) as ex:
         for _, (name, st) in ex.completed(tasks):
             stats["maps"][name] = st
             write_json(stats_path, stats)
@@ -297,14 +299,19 @@ def build_maps(
     return stats
 
 
-def _model_task(_state, name: str, mapping_dir: str, features_h5: str, cameras: list[str],
-                model_dir: str, conf: dict) -> tuple[str, dict]:
-    """A worker's model: the mapping dataset read by path, the model written to ``model_dir``."""
+def _mapping_traverse(source):
+    """A worker's mapping traverse: this process's own (``source`` a Traverse) or read."""
     from .data.kapture_io import read_traverse
 
+    return read_traverse(Path(source)) if isinstance(source, (str, Path)) else source
+
+
+def _model_task(traverse, name: str, features_h5: str, cameras: list[str], model_dir: str,
+                conf: dict) -> tuple[str, dict]:
+    """A worker's model of ``cameras`` from the mapping ``traverse`` (the worker's state),
+    written to ``model_dir``."""
     log.info("mapping %s", name)
-    return name, build_model(read_traverse(Path(mapping_dir)), Path(features_h5), cameras,
-                             Path(model_dir), conf)
+    return name, build_model(traverse, Path(features_h5), cameras, Path(model_dir), conf)
 
 
 def _previous_stats(path: Path) -> dict:

@@ -32,6 +32,7 @@ def register(app: typer.Typer) -> None:
     app.command("select")(select_cmd)
     app.command("update")(update_cmd)
     app.command("evaluate")(evaluate_cmd)
+    app.command("arms")(arms_cmd)
 
 
 def select_cmd(
@@ -188,3 +189,62 @@ def evaluate_cmd(
     typer.echo("Failed slices:\n")
     typer.echo(failures_markdown(r.evaluation))
     typer.echo(f"tables in {out}")
+
+
+def _numbers(text: str | None, option: str) -> list[float] | None:
+    """A comma-separated list of numbers (None when not given)."""
+    from ..errors import InputError
+
+    vals = names(text, option)
+    if vals is None:
+        return None
+    try:
+        return [positive(float(v), option, allow_zero=True) for v in vals]
+    except ValueError as exc:
+        raise InputError(f"comma-separated numbers, got {text!r}", option) from exc
+
+
+def arms_cmd(
+    train_results: Path = typer.Option(..., help="Training results holding every arm."),
+    train_frames: Path = typer.Option(..., help="Training kapture folder or frames table."),
+    query_results: Path = typer.Option(..., help="Query results holding every arm."),
+    query_frames: Path = typer.Option(..., help="Query kapture folder or frames table."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (points.csv, front.csv, "
+                             "pareto.png)."),
+    lambdas: str = typer.Option(None, "--lambda", help="Comma-separated lambdas of expected "
+                                "cost + lambda x compute (default 0 .. 3)."),
+    budgets: str = typer.Option(None, "--budget", help="Comma-separated expected-cost budgets: "
+                                "the cheapest arm within each."),
+    compute: str = typer.Option("cameras", help="Compute in 'cameras' localized or 'seconds' "
+                                "per frame."),
+    costs: Path = typer.Option(None, help="CSV of the arms' compute costs (arm, "
+                               "cameras_localized, seconds_per_frame), for results without."),
+    cameras: str = typer.Option(None, help="The rig's cameras, comma-separated (default: the "
+                                "single cameras in the training results)."),
+    logs: Path = typer.Option(None, help="logs.csv grouping the route into logs."),
+    slice_m: float = typer.Option(1000.0, help="Slice length in metres."),
+    time_tolerance_us: int = _TIME_TOLERANCE,
+) -> None:
+    """Arms beyond one camera: per place the arm (camera, GPnP subset or variant, setting)
+    minimizing expected cost + lambda x compute; the lambda sweep and the policies on one
+    compute-accuracy figure."""
+    from .. import api
+    from ..selection.places import PlaceConfig
+    from ..selection.table import SelectionConfig
+
+    with flag_names(SELECT_FLAGS):
+        sconf = SelectionConfig(places=PlaceConfig(slice_m=slice_m))
+    positive(time_tolerance_us, "--time-tolerance-us", integer=True, allow_zero=True)
+    r = api.arms(train_results=train_results, train_frames=train_frames,
+                 query_results=query_results, query_frames=query_frames, out=out_dir(out),
+                 cameras=names(cameras, "--cameras"), lambdas=_numbers(lambdas, "--lambda"),
+                 budgets=_numbers(budgets, "--budget"), compute=compute, costs=costs, logs=logs,
+                 conf=sconf, time_tolerance_us=time_tolerance_us)
+    p = r.study.points
+    rec = next(c for c in p.columns if c.startswith("recall_"))
+    for d in p.to_dict("records"):
+        typer.echo(f"{d['kind']:>7} {d['name']:<16} cameras/frame {d['cameras_per_frame']:.2f}  "
+                   f"{rec} {d[rec]:.1f} %  failed slices {d['failed_slices_0']} "
+                   f"({d['failed_slices_percent_0']:.1f} %)")
+    for pth in r.paths.values():
+        typer.echo(f"wrote {pth}")

@@ -23,6 +23,27 @@ RESULT_COLUMNS = [
     "traverse", "timestamp", "camera", "success", *POSE_COLUMNS, *STAT_COLUMNS,
     "t_err_m", "r_err_deg", "runtime_s",
 ]
+# The other multi-camera rows (localize.gpnp_variants, localize.gpnp_subsets): GPnP over the
+# cameras whose own PnP succeeded, GPnP weighted per camera by its inlier ratio, and GPnP over
+# a camera subset ("gpnp-FL-SL").
+GPNP_ALONE = "gpnp_alone"
+GPNP_WEIGHTED = "gpnp_weighted"
+GPNP_VARIANTS = {"all": GPNP, "alone": GPNP_ALONE, "weighted": GPNP_WEIGHTED}
+SUBSET_PREFIX = "gpnp-"
+
+
+def subset_name(cameras: list[str]) -> str:
+    """The camera value of the GPnP rows over a camera subset: ``gpnp-FL-SL`` (sorted names)."""
+    return SUBSET_PREFIX + "-".join(sorted(cameras))
+
+
+def is_multi_camera(name: str) -> bool:
+    """Whether a results ``camera`` value is a multi-camera row: "gpnp", a GPnP variant or a
+    subset, also under a setting label (``gpnp_alone.kp1024``, see selection.arms)."""
+    name = str(name)
+    return name.startswith(SUBSET_PREFIX) or name.split(".", 1)[0] in GPNP_VARIANTS.values()
+
+
 # Optional columns a pipeline may add: the reason of a failure, the evaluation frame, and
 # which coarse prior served the row (gnss, gnss+retrieval, global_features, retrieval, pairs,
 # oracle; absent or "unknown" for results from elsewhere). For cameras with their own
@@ -232,7 +253,7 @@ def validate_results(
         )
     if cameras is not None:
         known = set(cameras) | {GPNP}
-        unknown = sorted(set(df["camera"]) - known)
+        unknown = sorted(c for c in set(df["camera"]) - known if not is_multi_camera(c))
         if unknown:
             i, _ = _row(df["camera"].isin(unknown), df)
             raise InputError(f"unknown cameras {unknown}; expected {sorted(known)}", path, f"row {i}")

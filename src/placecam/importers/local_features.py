@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..utils.fileio import atomic_write
 
 log = logging.getLogger(__name__)
 
@@ -67,16 +68,13 @@ def _family_attrs(extractor: str, source: str, dtype, dim: int) -> dict:
 
 def _write_file(out_h5: str | Path, conf: dict, attrs: dict,
                 items: Iterator[tuple[str, dict | None, str | None]]) -> Path:
-    """Write ``(name, feats or None, error)`` items into ``out_h5`` (a temporary file first,
-    so a failed import leaves no half file). Returns ``out_h5``."""
+    """Write ``(name, feats or None, error)`` items into ``out_h5`` (atomically: a failed
+    import leaves no half file). Returns ``out_h5``."""
     import h5py
 
     from ..features import write_features
 
-    out_h5 = Path(out_h5)
-    out_h5.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_h5.with_name(out_h5.name + ".tmp")
-    try:
+    def write(tmp: Path) -> None:
         with h5py.File(tmp, "w") as f:
             f.attrs["conf"] = json.dumps(conf, sort_keys=True)
             f.attrs["placecam_features"] = 1
@@ -84,11 +82,8 @@ def _write_file(out_h5: str | Path, conf: dict, attrs: dict,
                 f.attrs[k] = v
             for name, feats, err in items:
                 write_features(f, name, feats, err)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, out_h5)
-    return out_h5
+
+    return atomic_write(out_h5, write)
 
 
 def _feats(kp: np.ndarray, desc: np.ndarray, size, offset: float, scores=None, scales=None,

@@ -41,9 +41,8 @@ from ..data.kapture_io import check_kapture_text, read_traverse
 from ..data.results import (
     ERROR_FRAMES,
     GPNP,
-    POSE_COLUMNS,
-    RESULT_COLUMNS,
     failure_row,
+    results_frame,
     validate_results,
 )
 from ..errors import InputError
@@ -58,7 +57,6 @@ log = logging.getLogger(__name__)
 PRIORS = (*PRIOR_KINDS, "unknown")
 NAN_STATS = {"num_keypoints": np.nan, "num_matches_3d": np.nan, "num_inliers": np.nan,
              "inlier_ratio": np.nan, "runtime_s": np.nan}
-TABLE_COLUMNS = [*RESULT_COLUMNS, "error", "frame", "prior"]
 Key = tuple[int, str]  # (timestamp, camera) of a query image
 
 
@@ -389,14 +387,7 @@ def results_table(est: Estimates, query: Traverse, *, prior: str = "unknown",
                  for c in sorted(fr.images) if c in cams]
         if est.rigs:
             rows.append(_gpnp_row(est, job, base))
-    df = pd.DataFrame([{c: r.get(c) for c in TABLE_COLUMNS} for r in rows], columns=TABLE_COLUMNS)
-    for c in [*POSE_COLUMNS, "num_keypoints", "num_matches_3d", "num_inliers", "inlier_ratio",
-              "t_err_m", "r_err_deg", "runtime_s"]:
-        df[c] = df[c].astype("float64")
-    df = validate_results(df, est.source, require_errors=False)
-    gp = (df["camera"] == GPNP).to_numpy()
-    order = np.lexsort((df["camera"].to_numpy(), gp, df["timestamp"].to_numpy()))
-    return df.iloc[order].reset_index(drop=True)
+    return validate_results(results_frame(rows), est.source, require_errors=False)
 
 
 def _check_options(out: Path, prior: str, error_frame: str, cameras, query: Traverse) -> None:

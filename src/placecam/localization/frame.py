@@ -1,5 +1,11 @@
 """Localize one frame (one timestamp of the rig): PnP per camera, generalized PnP over all.
 
+With ``gpnp_variants`` and ``gpnp_subsets`` (docs/localization.md, "GPnP variants") a frame
+gets more multi-camera rows, all from the cameras' correspondences gathered once: GPnP over
+the cameras whose own PnP succeeded (``gpnp_alone``), GPnP refined with each camera's
+correspondences weighted by its own PnP's inlier ratio (``gpnp_weighted``), and GPnP over each
+camera subset of the given sizes (``gpnp-FL-SL``: :func:`subset_name`).
+
 A :class:`FrameLocalizer` holds what every frame needs (the maps, the cameras and rig
 calibration, the query features file) and turns a :class:`FrameJob` into result rows
 (the :mod:`placecam.data.results` schema plus ``error`` and ``frame``). It is built once per
@@ -9,6 +15,7 @@ each pool worker's initializer otherwise.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +24,13 @@ import numpy as np
 
 from .. import features as features_mod
 from ..data.dataset import Camera
-from ..data.results import GPNP, failure_row
+from ..data.results import (
+    GPNP,
+    GPNP_ALONE,
+    GPNP_WEIGHTED,
+    failure_row,
+    subset_name,
+)
 from ..utils.geometry import Pose, pose_errors
 from . import matching, pairs, pnp
 from .maps import CameraMap, NameCamera, load_maps
@@ -201,14 +214,37 @@ class FrameLocalizer:
         rows, corr = [], {}
         for cam in job.cameras:
             rows.append(self._camera_row(job, cam, corr))
+        single = set(job.cameras)
         if job.gpnp:
-            rows.append(self._gpnp_row(job, corr))
+            rows += self._multi_camera_rows(job, corr, {r["camera"]: r for r in rows})
         for r in rows:
             r.setdefault("error", None)
             r.setdefault("frame", self.ctx.error_frame)
             r["prior"] = job.camera_prior.get(r["camera"], job.prior_kind)
-            if r["camera"] != GPNP:
+            if r["camera"] in single:
                 r["image_timestamp"] = job.taken_at(r["camera"])
+        return rows
+
+    def _multi_camera_rows(self, job: FrameJob, corr: dict, single: dict[str, dict]) -> list[dict]:
+        """The frame's GPnP rows: the variants of ``gpnp_variants`` (in the order all, alone,
+        weighted) and one row per camera subset of each size in ``gpnp_subsets``."""
+        variants = self.conf.get("gpnp_variants", ["all"])
+        rows, full = [], None
+        if "all" in variants or "weighted" in variants:
+            full = self._gpnp_row(job, corr)
+        if "all" in variants:
+            rows.append(full[0])
+        if "alone" in variants:
+            ok = [c for c, r in single.items() if r["success"]]
+            rows.append(self._gpnp_row(job, corr, ok, GPNP_ALONE)[0])
+        if "weighted" in variants:
+            ratio = {c: float(r["inlier_ratio"]) for c, r in single.items()}
+            rows.append(self._weighted_row(job, corr, full, ratio))
+        rig_cams = sorted(c for c in self.ctx.map_cameras if c in self.ctx.cam_from_rig)
+        for k in sorted(set(self.conf.get("gpnp_subsets", []))):
+            if k < len(rig_cams):  # the full set is "gpnp"
+                rows += [self._gpnp_row(job, corr, list(s), subset_name(s))[0]
+                         for s in itertools.combinations(rig_cams, k)]
         return rows
 
     def _camera_row(self, job: FrameJob, cam: str, corr: dict) -> dict:
@@ -263,30 +299,41 @@ class FrameLocalizer:
                 dropped = True
         return use, cfr, "interpolated" if moved else "exact_only" if dropped else "exact"
 
-    def _gpnp_row(self, job: FrameJob, corr: dict) -> dict:
+    def _gpnp_row(self, job: FrameJob, corr: dict, among: list[str] | None = None,
+                  name: str = GPNP) -> tuple[dict, pnp.Estimate | None, list[str], list[Pose], float]:
+        """A GPnP row over the cameras with correspondences (``among`` them; None: all), with
+        its estimate, the cameras and ``cam_from_rig`` it used and its own time (s)."""
         ctx = self.ctx
         trav, ts = ctx.traverse, job.timestamp
-        sync = self._gpnp_cameras(job, [c for c in job.cameras if c in ctx.cam_from_rig])[2]
-        cams, cams_from_rig, _ = self._gpnp_cameras(
-            job, [c for c in sorted(corr) if c in ctx.cam_from_rig])
+        inside = (lambda c: c in ctx.cam_from_rig) if among is None else (
+            lambda c: c in ctx.cam_from_rig and c in among)
+        sync = self._gpnp_cameras(job, [c for c in job.cameras if inside(c)])[2]
+        cams, cams_from_rig, _ = self._gpnp_cameras(job, [c for c in sorted(corr) if inside(c)])
         t0 = time.perf_counter()
         if not cams:
             why = ("no camera with 2D-3D correspondences" if sync != "exact_only" else
                    "no camera taken at the frame's timestamp has 2D-3D correspondences (the "
                    "others need a rig trajectory to be moved to it)")
-            return failure_row(trav, ts, GPNP, error=job.fail_reason or why, frame="rig",
-                               sync=sync)
+            return (failure_row(trav, ts, name, error=job.fail_reason or why, frame="rig",
+                                sync=sync), None, cams, cams_from_rig, 0.0)
         est = pnp.estimate_generalized_pose(
             [corr[c][0] for c in cams], [corr[c][1] for c in cams], cams_from_rig,
             [ctx.cameras[c] for c in cams], self.conf["gpnp"])
-        dt = time.perf_counter() - t0 + sum(corr[c][2] for c in cams)
+        own = time.perf_counter() - t0
+        return self._gpnp_result(job, corr, name, est, cams, own, sync), est, cams, cams_from_rig, own
+
+    def _gpnp_result(self, job: FrameJob, corr: dict, name: str, est: pnp.Estimate,
+                     cams: list[str], own_s: float, sync: str) -> dict:
+        """The row of a generalized estimate; its runtime includes its cameras' own times."""
+        trav, ts = self.ctx.traverse, job.timestamp
+        dt = own_s + sum(corr[c][2] for c in cams)
         stats = dict(num_keypoints=int(sum(corr[c][3] for c in cams)),
                      num_matches_3d=int(sum(len(corr[c][0]) for c in cams)),
                      num_inliers=est.num_inliers, inlier_ratio=est.inlier_ratio, runtime_s=dt,
                      frame="rig", sync=sync)
         if not est.success:
-            return failure_row(trav, ts, GPNP, error=est.reason, **stats)
-        row = {"traverse": trav, "timestamp": ts, "camera": GPNP, "success": True,
+            return failure_row(trav, ts, name, error=est.reason, **stats)
+        row = {"traverse": trav, "timestamp": ts, "camera": name, "success": True,
                **pose_columns(est.pose), **stats, "error": None}
         gt = job.gt_rig
         if gt is not None:
@@ -295,3 +342,17 @@ class FrameLocalizer:
         else:
             row.update(t_err_m=np.nan, r_err_deg=np.nan)
         return row
+
+    def _weighted_row(self, job: FrameJob, corr: dict, full: tuple, ratio: dict[str, float]) -> dict:
+        """GPnP weighted per camera by its own inlier ratio: the all-camera RANSAC pose refined
+        with :func:`pnp.refine_generalized_pose_weighted` (its time counts the RANSAC's)."""
+        row, est, cams, cams_from_rig, own = full
+        if est is None or not est.success:
+            return {**row, "camera": GPNP_WEIGHTED}
+        t0 = time.perf_counter()
+        ref = pnp.refine_generalized_pose_weighted(
+            est.pose, [corr[c][0] for c in cams], [corr[c][1] for c in cams], cams_from_rig,
+            [self.ctx.cameras[c] for c in cams], [ratio.get(c, 0.0) for c in cams],
+            self.conf["gpnp"])
+        own += time.perf_counter() - t0
+        return self._gpnp_result(job, corr, GPNP_WEIGHTED, ref, cams, own, row["sync"])

@@ -248,3 +248,120 @@ def estimate_generalized_pose(
             return Estimate(None, 0, n, f"{m} keypoints with a ray in front of a camera (need >= 6)")
         return _checked(*_poselib_estimate(views, c, generalized=True), n, c)
     raise InputError(f"unknown estimator {c['estimator']!r} (pycolmap or poselib)", "pnp.estimator")
+
+
+# Weighted generalized refinement (the "weighted" GPnP variant, docs/localization.md). Neither
+# PoseLib 2.0.5's nor pycolmap 4.2.1's Python bindings of the generalized absolute pose take
+# per-correspondence weights (``refine_generalized_absolute_pose(points2D, points3D,
+# initial_pose, camera_ext, cameras, bundle_opt)`` and ``estimate_and_refine_generalized_
+# absolute_pose(points2D, points3D, camera_idxs, cams_from_rig, cameras, ransac, refinement)``),
+# so the weights enter here: a robust, weighted Gauss-Newton (Levenberg-Marquardt) refinement
+# of a RANSAC pose in pixels, through each camera's own model (pycolmap ``img_from_cam``).
+REFINE_ITERATIONS = 30
+CAUCHY_SCALE = 0.5  # of max_error_px: the Cauchy loss's scale (PoseLib's default is 1 px)
+
+
+def _rig_residuals(T: np.ndarray, data: list) -> list[np.ndarray]:
+    """Pixel residuals [N x 2] per camera of rig_from_world ``T`` (4 x 4); NaN behind a camera."""
+    out = []
+    for x, X, M, cam in data:
+        P = X @ (M[:3, :3] @ T[:3, :3]).T + (M[:3, :3] @ T[:3, 3] + M[:3, 3])
+        out.append(cam.img_from_cam(P) - x)
+    return out
+
+
+def _increment(T: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """exp(d) * T for d = (rotation vector, translation) [6]."""
+    from scipy.spatial.transform import Rotation
+
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec(d[:3]).as_matrix()
+    D[:3, 3] = d[3:]
+    return D @ T
+
+
+def _irls_weights(res: list[np.ndarray], weights: np.ndarray, thr: float) -> np.ndarray:
+    """Per point: camera weight x Cauchy weight, 0 beyond the inlier threshold or behind."""
+    e = np.concatenate([np.linalg.norm(r, axis=1) for r in res])
+    w = np.repeat(weights, [len(r) for r in res])
+    s = CAUCHY_SCALE * thr
+    with np.errstate(invalid="ignore"):
+        keep = np.isfinite(e) & (e <= thr)
+    return np.where(keep, w / (1.0 + (np.nan_to_num(e) / s) ** 2), 0.0)
+
+
+def _robust_cost(res: list[np.ndarray], weights: np.ndarray, thr: float,
+                 gate: np.ndarray) -> float:
+    """The weighted Cauchy cost of the points in ``gate`` (the inliers of the start)."""
+    e = np.concatenate([np.linalg.norm(r, axis=1) for r in res])
+    w = np.repeat(weights, [len(r) for r in res])
+    s = CAUCHY_SCALE * thr
+    e = np.where(np.isfinite(e), e, 1e6)
+    return float(np.sum(np.where(gate, w * s * s * np.log1p((e / s) ** 2), 0.0)))
+
+
+def _gauss_newton_step(T: np.ndarray, data: list, omega: np.ndarray, damp: float) -> np.ndarray:
+    """The damped Gauss-Newton increment [6] of the weighted residuals (numerical Jacobian)."""
+    r0 = np.concatenate(_rig_residuals(T, data)).reshape(-1)
+    om = np.repeat(omega, 2)
+    ok = np.isfinite(r0) & (om > 0)
+    J = np.zeros((len(r0), 6))
+    for k in range(6):
+        h = np.zeros(6)
+        h[k] = 1e-6
+        rp = np.concatenate(_rig_residuals(_increment(T, h), data)).reshape(-1)
+        rm = np.concatenate(_rig_residuals(_increment(T, -h), data)).reshape(-1)
+        J[:, k] = (rp - rm) / 2e-6
+    ok &= np.isfinite(J).all(axis=1)
+    Jw = J[ok] * om[ok, None]
+    H = Jw.T @ J[ok]
+    g = Jw.T @ r0[ok]
+    return -np.linalg.solve(H + damp * np.diag(np.diag(H) + 1e-12), g)
+
+
+def refine_generalized_pose_weighted(
+    rig_from_world: Pose, points2D: list[np.ndarray], points3D: list[np.ndarray],
+    cams_from_rig: list[Pose], cameras: list[Camera], weights: list[float],
+    conf: dict | None = None,
+) -> Estimate:
+    """rig_from_world refined from a RANSAC pose with per-camera weights ``weights`` (>= 0,
+    one per camera): iteratively reweighted Levenberg-Marquardt on the pixel residuals of the
+    start's inliers (within ``max_error_px``), each weighted by its camera's weight times a
+    Cauchy weight. Inliers of the result: the points within ``max_error_px``, unweighted."""
+    c = merge_conf(default_conf, conf, "gpnp")
+    thr = float(c["max_error_px"])
+    w = np.asarray(weights, np.float64)
+    n = int(sum(len(p) for p in points2D))
+    if not (len(w) == len(cameras) and np.isfinite(w).all() and (w >= 0).all() and w.any()):
+        return Estimate(None, 0, n, f"camera weights {list(weights)}: need one >= 0 per camera, "
+                                    "not all 0")
+    data = [(np.asarray(a, np.float64), np.asarray(b, np.float64), r.matrix, cm.to_pycolmap())
+            for a, b, r, cm in zip(points2D, points3D, cams_from_rig, cameras, strict=True)]
+    T = rig_from_world.matrix
+    res = _rig_residuals(T, data)
+    gate = _irls_weights(res, w, thr) > 0
+    cost, damp = _robust_cost(res, w, thr, gate), 1e-4
+    for _ in range(REFINE_ITERATIONS):
+        omega = np.where(gate, _irls_weights(res, w, thr), 0.0)
+        if not omega.any():
+            break
+        d = _gauss_newton_step(T, data, omega, damp)
+        T_new = _increment(T, d)
+        res_new = _rig_residuals(T_new, data)
+        cost_new = _robust_cost(res_new, w, thr, gate)
+        if cost_new < cost:
+            T, res, cost, damp = T_new, res_new, cost_new, max(damp / 10, 1e-8)
+            if np.linalg.norm(d) < 1e-10:
+                break
+        else:
+            damp *= 10
+            if damp > 1e4:
+                break
+    e = np.concatenate([np.linalg.norm(r, axis=1) for r in res])
+    with np.errstate(invalid="ignore"):
+        n_in = int(np.count_nonzero(np.isfinite(e) & (e <= thr)))
+    try:
+        pose = _checked_pose(Pose.from_matrix(T))
+    except ValueError:  # a non-finite rotation
+        pose = None
+    return _checked(pose, n_in, n, c)

@@ -296,6 +296,58 @@ def _run_sections(map_stats: dict | None, run_info: dict | None) -> list[str]:
     return parts
 
 
+def _sensitivity_section(exp: Path) -> list[str]:
+    """The time-offset study's figures, the calibration study's figures and its recall at the
+    first tolerance per level (``sensitivity/``, docs/sensitivity.md); nothing when neither
+    ran."""
+    csv = exp / "sensitivity" / "calibration.csv"
+    out = []
+    for v in ("simultaneous", "interpolated"):  # [ablation.time_offset]
+        png = exp / "sensitivity" / f"time_offset_{v}.png"
+        if png.exists():
+            out.append(_img(png, f"recall against the cameras' capture offset ({v})"))
+    if out:
+        out.insert(0, "<h2>Time offset: cameras captured one after another</h2>")
+    if not csv.exists():
+        return out
+    t = pd.read_csv(csv)
+    rec = next((c for c in t.columns if c.startswith("recall_")), None)
+    keep = t[t["policy"].isin(["static", "dynamic", "hybrid", "gpnp"])
+             | t["policy"].str.startswith("camera:gpnp")]
+    wide = keep.pivot_table(index=["rotation_deg", "translation_cm"], columns="policy",
+                            values=rec).round(1).reset_index() if rec else pd.DataFrame()
+    out += ["<h2>Calibration sensitivity: rig calibration error of rigs.txt</h2>",
+            f"<p>Query recall (%) at {html.escape(rec or '')} per level (every policy and "
+            "camera: sensitivity/calibration.csv).</p>", _table(wide)]
+    for name in ("rotation", "translation"):
+        png = exp / "sensitivity" / f"calibration_{name}.png"
+        if png.exists():
+            out.append(_img(png, f"recall and failed slices against the {name} error"))
+    return out
+
+
+def _arms_section(exp: Path) -> list[str]:
+    """The arm selection's compute-accuracy figure and points (``arms/points.csv``, written by
+    ``placecam arms -o EXP/arms``, docs/selection.md); nothing without it."""
+    from .pareto import pareto_section
+
+    png, pts = pareto_section(exp / "arms" / "points.csv", exp / "eval")
+    if png is None:
+        return []
+    return ["<h2>Arms beyond one camera: compute against accuracy</h2>",
+            "<p>Per place the arm minimizing expected cost + lambda x compute, at each lambda "
+            "(the line), and the policies (points); cameras localized per frame on the x "
+            "axis.</p>", _img(png, "Pareto front of the arm selection"), _table(pts.round(2))]
+
+
+def _fleet_section(exp: Path) -> list[str]:
+    """The fleet replay's table and figures (``fleet/replay.csv``, docs/fleet.md); nothing
+    without it."""
+    from .fleet import fleet_section
+
+    return fleet_section(exp)
+
+
 def build_report(
     exp_dir: str | Path,
     evaluations: dict[str, Evaluation],
@@ -320,6 +372,9 @@ def build_report(
     if ablation is not None and len(ablation):
         parts.append("<h2>Ablation: cost exponent, bandwidth, ceiling (dynamic policy)</h2>")
         parts.append(_table(ablation))
+    parts += _sensitivity_section(exp)  # [ablation.calibration], when it ran
+    parts += _arms_section(exp)  # arm selection (placecam arms -o EXP/arms), when it ran
+    parts += _fleet_section(exp)  # the fleet replay (placecam run fleet), when it ran
     parts += [*_compute_section(ev), *_selection_section(selection), *_run_sections(map_stats, run_info)]
     body = "\n".join(parts)
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"

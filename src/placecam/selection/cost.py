@@ -181,6 +181,22 @@ def _cost_of_draws(draws: np.ndarray, p: float, x_max: float) -> np.ndarray:
     return c
 
 
+def _weighted_draw_indices(cdf: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Per row of normalized CDFs [R x S], the sample index each uniform draw ``u`` [n]
+    picks by the inverse CDF (the number of CDF values <= u). The draws are sorted once: a
+    CDF value at sorted position ``pos`` counts for every draw from ``pos`` on, so a row's
+    indices are a cumulative count, mapped back to the draws' order."""
+    R, S = cdf.shape
+    n = len(u)
+    order = np.argsort(u, kind="stable")
+    pos = np.searchsorted(u[order], cdf, side="left")  # [R x S]: draws below each CDF value
+    hits = np.bincount((pos + (n + 1) * np.arange(R)[:, None]).ravel(), minlength=R * (n + 1))
+    k_sorted = np.cumsum(hits.reshape(R, n + 1)[:, :n], axis=1)
+    k = np.empty_like(k_sorted)
+    k[:, order] = k_sorted
+    return k
+
+
 def expected_cost_mc(
     samples: np.ndarray, h: float = 0.1, p: float = 2.0, x_max: float = 2.0,
     n: int = 10_000, rng: np.random.Generator | None = None, chunk_draws: int = 200_000,
@@ -223,10 +239,11 @@ def expected_cost_mc(
         wp = np.take_along_axis(w_all.reshape(flat.shape), order, axis=1)
         cdf = np.cumsum(wp, axis=1)
         live = np.flatnonzero((counts > 0) & (cdf[:, -1] > 0))
+        u64 = u.astype(np.float64)
         for i in range(0, len(live), rows):
             r = live[i : i + rows]
-            k = np.stack([np.minimum(np.searchsorted(cdf[j] / cdf[j, -1], u, side="right"),
-                                     counts[j] - 1) for j in r])
+            k = _weighted_draw_indices(cdf[r] / cdf[r, -1:], u64)
+            k = np.minimum(k, counts[r, None] - 1)
             draws = np.take_along_axis(packed[r], k, axis=1) + z[None, :]
             store(r, _cost_of_draws(draws, p, x_max))
         return mean.reshape(shape), se.reshape(shape)

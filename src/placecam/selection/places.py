@@ -148,6 +148,9 @@ def make_places(route: Route, conf: PlaceConfig | None = None, source: str = "<r
             )
         i0 = np.concatenate([np.arange(a, b - conf.length_frames + 1, conf.stride_frames)
                              for a, b in parts]).astype(np.int64)
+        if not len(i0):
+            raise InputError(f"no stretch of the training traverse has as many frames as one "
+                             f"place ({conf.length_frames} frames)", source)
         return Places(route, route.s[i0], route.s[i0 + conf.length_frames - 1])
     if conf.mode != "distance":
         raise InputError(f"unknown place mode {conf.mode!r} (use 'distance' or 'frames')", source)

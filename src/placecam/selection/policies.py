@@ -10,6 +10,10 @@ vehicle would have to localize to follow them (their compute cost).
 - ``num3d``, ``inliers``, ``inlier_ratio``: per timestamp, the camera with the most matched 3D
   points / PnP inliers / highest inlier ratio (query-time, no training; localizes all cameras).
 - ``gpnp``: the multi-camera generalized PnP estimate.
+- ``gpnp_alone``, ``gpnp_weighted``: its variants (``localize.gpnp_variants``): GPnP over the
+  cameras whose own PnP succeeded, and GPnP weighted per camera by its own inlier ratio.
+- ``gpnp_best2``: GPnP over the two cameras of the frame's place with the lowest training
+  expected cost (needs the query's camera-pair rows, ``localize.gpnp_subsets = [2]``).
 - ``hybrid`` (the paper's future work): the dynamic camera, unless the training prior is weak
   (the place fell back, is off-route, or its best expected cost is >= ``weak_cost``) or the
   chosen camera's PnP has fewer than ``min_inliers`` inliers; then the remaining cameras are
@@ -22,7 +26,9 @@ vehicle would have to localize to follow them (their compute cost).
 A policy is **not applicable** to results that lack what it reads (:func:`not_applicable`):
 the query-time policies (and ``hybrid``'s fallback) need their statistic, which results
 imported from another localizer may not have (all NaN), and ``gpnp`` needs ``gpnp`` rows.
-Such a policy is reported, never scored: :func:`run_policies` leaves it out.
+Such a policy is reported, never scored: :func:`run_policies` leaves it out. The GPnP
+variants' policies (``EXTRA_POLICIES``) run by default only where the results have their rows
+(:func:`default_policies`), so a table without them reads as before.
 """
 
 from __future__ import annotations
@@ -52,6 +58,12 @@ POLICY_NAMES = {
     "oracle_frame": "Oracle frame (upper bound)",
 }
 DEFAULT_POLICIES = list(POLICY_NAMES)
+EXTRA_POLICIES = ["gpnp_alone", "gpnp_weighted", "gpnp_best2"]
+POLICY_NAMES.update({
+    "gpnp_alone": "Multi-cam GPNP, cameras that succeed alone",
+    "gpnp_weighted": "Multi-cam GPNP, weighted by inlier ratio",
+    "gpnp_best2": "GPNP over the place's best two cams",
+})
 NO_CHOICE = -1
 # The result statistic each policy reads to choose a camera at query time.
 POLICY_NEEDS = {"num3d": "num_matches_3d", "inliers": "num_inliers",
@@ -87,6 +99,13 @@ class QueryContext:
     conf: PolicyConfig
     # Whether the results give each statistic (and runtime_s) for at least one image.
     known: dict[str, bool] = field(default_factory=dict)
+    # The results' other multi-camera rows (GPnP variants, camera subsets): names and their
+    # [F x A] errors (inf: failed or no row) and runtimes; a Choice index C + 1 + k is arms[k].
+    arms: list[str] = field(default_factory=list)
+    arm_t_err: np.ndarray | None = None
+    arm_r_err: np.ndarray | None = None
+    arm_runtime: np.ndarray | None = None
+    arm_has: np.ndarray | None = None  # [F x A] whether the frame has the arm's row
 
     @property
     def n_available(self) -> np.ndarray:
@@ -115,7 +134,7 @@ def build_context(
     place_idx = selection.assign(prior)
     known = {c: bool(np.isfinite(M[c]).any()) for c in [*stat_cols, "runtime_s"]}
     known["runtime_s"] |= bool(np.isfinite(g["runtime_s"].to_numpy(float)).any())
-    return QueryContext(
+    ctx = QueryContext(
         cameras=cams, timestamps=ts, t_err=t_err, r_err=r_err, stats=stats, available=available,
         runtime=runtime,
         gpnp_t_err=np.where(has_gpnp, g["t_err_m"].to_numpy(float), np.inf),
@@ -123,6 +142,25 @@ def build_context(
         gpnp_runtime=np.nan_to_num(g["runtime_s"].to_numpy(float), nan=0.0),
         has_gpnp=has_gpnp, place_idx=place_idx, selection=selection, conf=conf, known=known,
     )
+    _add_multi_camera_arms(ctx, results, source)
+    return ctx
+
+
+def _add_multi_camera_arms(ctx: QueryContext, results: pd.DataFrame, source: str) -> None:
+    """The context's other multi-camera rows (not gpnp, not one of its cameras)."""
+    from ..data.results import is_multi_camera
+
+    arms = sorted(c for c in set(results["camera"].astype(str))
+                  if c != GPNP and c not in ctx.cameras and is_multi_camera(c))
+    if not arms:
+        return
+    M = result_matrices(results, ctx.timestamps, arms, ["t_err_m", "r_err_deg", "runtime_s"],
+                        source)
+    ctx.arms = arms
+    ctx.arm_has = ~np.isnan(M["t_err_m"])
+    ctx.arm_t_err = np.nan_to_num(M["t_err_m"], nan=np.inf)
+    ctx.arm_r_err = np.nan_to_num(M["r_err_deg"], nan=np.inf)
+    ctx.arm_runtime = np.nan_to_num(M["runtime_s"], nan=0.0)
 
 
 @dataclass
@@ -194,6 +232,59 @@ def policy_gpnp(ctx: QueryContext) -> Choice:
     return Choice(idx, ctx.n_available.astype(int))
 
 
+def _arm_index(ctx: QueryContext, name: str) -> int:
+    """The Choice index of multi-camera row ``name`` (-1 if the results have none)."""
+    return len(ctx.cameras) + 1 + ctx.arms.index(name) if name in ctx.arms else NO_CHOICE
+
+
+def _arm_present(ctx: QueryContext, name: str) -> np.ndarray:
+    """Frames with a row of multi-camera arm ``name``."""
+    if name not in ctx.arms:
+        return np.zeros(len(ctx.timestamps), bool)
+    return ctx.arm_has[:, ctx.arms.index(name)]
+
+
+def _variant_policy(name: str) -> Callable[[QueryContext], Choice]:
+    def policy(ctx: QueryContext) -> Choice:
+        return Choice(np.full(len(ctx.timestamps), _arm_index(ctx, name)),
+                      ctx.n_available.astype(int))
+    policy.__name__ = f"policy_{name}"
+    policy.__doc__ = f"The ``{name}`` rows (localize.gpnp_variants), every camera localized."
+    return policy
+
+
+policy_gpnp_alone = _variant_policy("gpnp_alone")
+policy_gpnp_weighted = _variant_policy("gpnp_weighted")
+
+
+def best_pairs(ctx: QueryContext) -> np.ndarray:
+    """[F x 2] camera indices: the two cameras of each frame's place with the lowest training
+    expected cost (off the route: the lowest mean over the places)."""
+    costs = ctx.selection.table[[f"cost_{c}" for c in ctx.cameras]].to_numpy(float)
+    with np.errstate(all="ignore"):
+        fin = np.where(np.isfinite(costs), costs, np.nan)
+        route = np.nanmean(fin, axis=0) if len(fin) else np.full(len(ctx.cameras), np.nan)
+    rows = np.vstack([fin, route[None]])  # place -1 reads the trailing route-wide row
+    key = np.where(np.isfinite(rows), rows, np.inf)
+    pair = np.argsort(key, axis=1, kind="stable")[:, :2]
+    return pair[ctx.place_idx]
+
+
+def policy_gpnp_best2(ctx: QueryContext) -> Choice:
+    """GPnP over the place's best two cameras by training expected cost (``gpnp-A-B`` rows);
+    with two cameras that is gpnp itself."""
+    from ..data.results import subset_name
+
+    C = len(ctx.cameras)
+    if C <= 2:
+        return Choice(np.where(ctx.has_gpnp, C, NO_CHOICE), np.full(len(ctx.timestamps), C))
+    pair = best_pairs(ctx)
+    cams = np.array(ctx.cameras, dtype=object)
+    names = [subset_name([a, b]) for a, b in zip(cams[pair[:, 0]], cams[pair[:, 1]])]
+    idx = np.array([_arm_index(ctx, n) for n in names], dtype=int)
+    return Choice(idx, np.full(len(idx), 2))
+
+
 def _first_level_recalled(ctx: QueryContext) -> np.ndarray:
     """[F x C] index of the tightest threshold each camera meets (len(thresholds) if none)."""
     L = len(ctx.conf.thresholds)
@@ -258,6 +349,9 @@ POLICIES: dict[str, Callable[[QueryContext], Choice]] = {
     "hybrid": policy_hybrid,
     "oracle_place": policy_oracle_place,
     "oracle_frame": policy_oracle_frame,
+    "gpnp_alone": policy_gpnp_alone,
+    "gpnp_weighted": policy_gpnp_weighted,
+    "gpnp_best2": policy_gpnp_best2,
 }
 
 
@@ -271,7 +365,31 @@ def not_applicable(ctx: QueryContext, names: list[str] | None = None) -> dict[st
             out[n] = f"the results have no {stat} (all NaN, as in results imported from another localizer)"
         elif n == "gpnp" and not ctx.has_gpnp.any():
             out[n] = "the results have no multi-camera (gpnp) rows"
+        elif n in ("gpnp_alone", "gpnp_weighted") and not _arm_present(ctx, n).any():
+            out[n] = f"the results have no {n} rows (localize.gpnp_variants)"
+        elif n == "gpnp_best2" and not _has_pairs(ctx):
+            out[n] = ("the results have no GPnP rows over camera pairs (localize.gpnp_subsets "
+                      "= [2])")
     return out
+
+
+def _has_pairs(ctx: QueryContext) -> bool:
+    """Whether the results have GPnP rows over camera pairs (gpnp itself for two cameras)."""
+    from itertools import combinations
+
+    from ..data.results import subset_name
+
+    if len(ctx.cameras) <= 2:
+        return bool(ctx.has_gpnp.any())
+    return any(_arm_present(ctx, subset_name(list(p))).any()
+               for p in combinations(ctx.cameras, 2))
+
+
+def default_policies(ctx: QueryContext) -> list[str]:
+    """The policies run when none are named: the paper's and ours (DEFAULT_POLICIES), and
+    each of EXTRA_POLICIES whose rows the results have."""
+    skip = not_applicable(ctx, EXTRA_POLICIES)
+    return DEFAULT_POLICIES + [p for p in EXTRA_POLICIES if p not in skip]
 
 
 def run_policies(ctx: QueryContext, names: list[str] | None = None) -> dict[str, Choice]:

@@ -94,20 +94,45 @@ def _inputs(results, frames, time_tolerance_us: int) -> tuple[pd.DataFrame, pd.D
     src = str(results) if not isinstance(results, pd.DataFrame) else "<results>"
     res = results if isinstance(results, pd.DataFrame) else read_results(results, True)
     fr = frames if isinstance(frames, pd.DataFrame) else read_frames(frames, time_tolerance_us)
+    check_tables(res, fr, src, str(frames) if not isinstance(frames, pd.DataFrame) else "<frames>")
+    return res, fr, src
+
+
+def check_tables(res: pd.DataFrame, fr: pd.DataFrame, src: str = "<results>",
+                 frames_src: str = "<frames>") -> None:
+    """One frame per timestamp and one result per timestamp and arm (camera, ``gpnp`` and any
+    other arm): a duplicate is an error naming its table and row."""
     dup = fr.duplicated("timestamp").to_numpy()
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
         raise InputError(f"duplicate timestamp {fr['timestamp'].iloc[i]} in the frames",
-                         str(frames) if not isinstance(frames, pd.DataFrame) else "<frames>",
-                         f"row {i}")
-    single = res[res["camera"] != GPNP]
-    dup = single.duplicated(["timestamp", "camera"]).to_numpy()
+                         frames_src, f"row {i}")
+    dup = res.duplicated(["timestamp", "camera"]).to_numpy()
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
-        r = single.iloc[i]
+        r = res.iloc[i]
         raise InputError(f"duplicate timestamp {r['timestamp']} for camera {r['camera']!r}: one "
-                         "result per frame and camera", src, f"row {single.index[i]}")
-    return res, fr, src
+                         "result per frame and camera", src, f"row {res.index[i]}")
+
+
+def arm_matrices(results: pd.DataFrame, timestamps: np.ndarray, arms: list[str],
+                 columns: list[str], source: str = "<results>") -> dict[str, np.ndarray]:
+    """[F x A] matrices of result columns per frame and arm, every ``camera`` value an arm
+    (``gpnp`` and the multi-camera arms included); NaN where there is no row. A row whose
+    timestamp is not a frame is an error naming the row."""
+    fi = pd.Index(timestamps).get_indexer(results["timestamp"])
+    if (fi < 0).any():
+        i = int(np.flatnonzero(fi < 0)[0])
+        raise InputError(f"timestamp {results['timestamp'].iloc[i]} is not a frame of the "
+                         "traverse", source, f"row {results.index[i]}")
+    ai = pd.Index(arms).get_indexer(results["camera"].astype(str))
+    keep = ai >= 0
+    out = {}
+    for col in columns:
+        M = np.full((len(timestamps), len(arms)), np.nan)
+        M[fi[keep], ai[keep]] = results[col].to_numpy(np.float64)[keep]
+        out[col] = M
+    return out
 
 
 def content_key(results: pd.DataFrame, frames: pd.DataFrame) -> str:
@@ -177,17 +202,33 @@ def _store_route(man: dict) -> tuple[Route, Places, Segmentation, PlaceConfig]:
     return route, make_places(route, pconf), Segmentation(pd.DataFrame(man["slices"])), pconf
 
 
+def project_traverse(route: Route, pconf: PlaceConfig, fr: pd.DataFrame,
+                     src: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """A later traverse on a fixed route: the frames in timestamp order, and the indices of
+    its on-route frames (within ``max_offroute_m``) sorted by arc length, with their arc
+    lengths, and how many are on the route."""
+    frames, gt = sorted_with_ground_truth(fr, src, "training")
+    s, d = route.project(gt)
+    on = np.flatnonzero(d <= pconf.max_offroute_m)
+    order = on[np.argsort(s[on], kind="stable")]
+    return frames["timestamp"].to_numpy(), order, s[order], len(on)
+
+
 def _later_traverse(res, fr, man, arms, src) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """A traverse folded into an existing route: errors [F x C], capture times and arc
     lengths of its frames on the store's route, sorted by arc length (off-route frames out)."""
     route, _, _, pconf = _store_route(man)
-    frames, gt = sorted_with_ground_truth(fr, src, "training")
-    ts = frames["timestamp"].to_numpy()
+    ts, order, s, n_on = project_traverse(route, pconf, fr, src)
     E = result_matrices(res, ts, arms, ["t_err_m"], src)["t_err_m"]
-    s, d = route.project(gt)
-    on = np.flatnonzero(d <= pconf.max_offroute_m)
-    order = on[np.argsort(s[on], kind="stable")]
-    return E[order], ts[order], s[order], len(on)
+    return E[order], ts[order], s, n_on
+
+
+def window_bounds(places: Places, seg: Segmentation,
+                  s: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The frames [lo, hi) of each window of every kind (PLACE, SLICE, ROUTE) for frames at
+    sorted arc lengths ``s``."""
+    return {PLACE: places.members(s), SLICE: slice_members(seg, s),
+            ROUTE: (np.array([0]), np.array([len(s)]))}
 
 
 def update_store(
@@ -246,15 +287,13 @@ def _fold(store, route, tid, key, res, fr, man, arms_here, conf, logs, src) -> U
         arms = sorted(set(man["arms"]) | set(arms_here))
         E, ts, s, n_on = _later_traverse(res, fr, man, arms, src)
     _, places, seg, _ = _store_route(man)
-    lo, hi = places.members(s)
+    bounds = window_bounds(places, seg, s)
+    lo, hi = bounds[PLACE]
     if n_on == 0 or not (hi > lo).any():
         raise InputError(f"no frame of the traverse is within max_offroute_m "
                          f"({man['places']['max_offroute_m']:g} m) of a place of the store's "
                          f"route {route!r}: results of another route? (give another --route)", src)
-    slo, shi = slice_members(seg, s)
-    table = pa.concat_tables([
-        _rows(E, ts, PLACE, lo, hi, arms, tid), _rows(E, ts, SLICE, slo, shi, arms, tid),
-        _rows(E, ts, ROUTE, np.array([0]), np.array([len(s)]), arms, tid)])
+    table = pa.concat_tables([_rows(E, ts, k, *bounds[k], arms, tid) for k in (PLACE, SLICE, ROUTE)])
     part = store / f"route={route}" / f"traverse={tid}"
     tmp = part.with_name(part.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -279,11 +318,56 @@ def store_routes(store: str | Path) -> list[str]:
     return sorted(p.parent.name.split("=", 1)[1] for p in Path(store).glob(f"route=*/{MANIFEST}"))
 
 
-def _traverse_ages(man: dict) -> dict[str, int]:
-    """Each traverse's age in traverses: 0 for the newest by capture time."""
-    order = sorted(man["traverses"], key=lambda t: (man["traverses"][t]["last_us"], t),
-                   reverse=True)
+def traverse_ages(last_us: dict[str, int]) -> dict[str, int]:
+    """Each traverse's age in traverses from its newest capture time: 0 for the newest by
+    time (not by the order of folding), ties broken by id."""
+    order = sorted(last_us, key=lambda t: (last_us[t], t), reverse=True)
     return {t: i for i, t in enumerate(order)}
+
+
+@dataclass(frozen=True)
+class Recency:
+    """Recency weighting of the KDE's samples: a half-life in days or in traverses (at most
+    one); neither is the paper's equal weights."""
+
+    half_life_days: float | None = None
+    half_life_traverses: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.half_life_days is not None and self.half_life_traverses is not None:
+            raise InputError("give a half-life in days or in traverses, not both", "half-life")
+        for v, what in ((self.half_life_days, "half-life in days"),
+                        (self.half_life_traverses, "half-life in traverses")):
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise InputError(f"the {what} must be a number > 0, got {v!r}", what)
+
+    @property
+    def extra(self) -> str | None:
+        """What a sample's weight is a function of: "capture_us", "traverse" or None."""
+        if self.half_life_days is not None:
+            return "capture_us"
+        return "traverse" if self.half_life_traverses is not None else None
+
+    def weights(self, age_us: np.ndarray | None = None,
+                age_traverses: np.ndarray | None = None) -> np.ndarray | None:
+        """``0.5 ** (age / half_life)`` per sample: age in microseconds from its capture to the
+        newest capture (days half-life), or in traverses; None without a half-life."""
+        if self.half_life_days is not None:
+            return 0.5 ** (np.asarray(age_us, np.float64) / US_PER_DAY / self.half_life_days)
+        if self.half_life_traverses is not None:
+            return 0.5 ** (np.asarray(age_traverses, np.float64) / self.half_life_traverses)
+        return None
+
+
+def window_costs(x: np.ndarray, weights: np.ndarray | None,
+                 conf: SelectionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Expected cost (NaN without a sample) and sample count, each [W x C], of window samples
+    [W x C x S] (NaN-padded) with their weights (None: equal): the one costing path of the
+    store and the fleet replay."""
+    n = (~np.isnan(x)).sum(axis=2)
+    if not x.shape[2]:
+        return np.full(x.shape[:2], np.nan), n
+    return expected_cost(x, conf.cost, weights=weights), n
 
 
 def _window_samples(dset: ds.Dataset, kind: int, w0: int, w1: int, arms: list[str],
@@ -344,9 +428,7 @@ def _costs(dset, kind, n_windows, block, arms, order, conf, weighting, extra):
     for w0 in range(0, n_windows, block):
         w1 = min(n_windows, w0 + block)
         x, ex = _window_samples(dset, kind, w0, w1, arms, order, extra)
-        if x.shape[2]:
-            cost[w0:w1] = expected_cost(x, conf.cost, weights=None if ex is None else weighting(ex))
-        n[w0:w1] = (~np.isnan(x)).sum(axis=2)
+        cost[w0:w1], n[w0:w1] = window_costs(x, None if ex is None else weighting(ex), conf)
     return cost, n
 
 
@@ -362,33 +444,21 @@ def select_from_store(
     ``min_samples`` apply; its places must be the store's (or the default)."""
     store = Path(store)
     man = _read_manifest(store, route)
-    if half_life_days is not None and half_life_traverses is not None:
-        raise InputError("give a half-life in days or in traverses, not both", "half-life")
-    for v, what in ((half_life_days, "half-life in days"),
-                    (half_life_traverses, "half-life in traverses")):
-        if v is not None and not (np.isfinite(v) and v > 0):
-            raise InputError(f"the {what} must be a number > 0, got {v!r}", what)
+    recency = Recency(half_life_days, half_life_traverses)
     pconf = _check_places(man, conf, _manifest_path(store, man["route"]))
     conf = SelectionConfig(places=pconf, cost=(conf or SelectionConfig()).cost,
                            min_samples=(conf or SelectionConfig()).min_samples)
     _, places, seg, _ = _store_route(man)
-    ages_by_id = _traverse_ages(man)
+    ages_by_id = traverse_ages({t: v["last_us"] for t, v in man["traverses"].items()})
     order = dict(sorted(ages_by_id.items(), key=lambda kv: -kv[1]))  # oldest first
     ages = np.array(list(order.values()), np.float64)
     t_ref = max(v["last_us"] for v in man["traverses"].values())
+    extra = recency.extra
 
-    if half_life_days is not None:
-        extra = "capture_us"
-
-        def weighting(cap):
-            return 0.5 ** ((t_ref - cap) / US_PER_DAY / half_life_days)
-    elif half_life_traverses is not None:
-        extra = "traverse"
-
-        def weighting(trav):
-            return 0.5 ** (ages[np.nan_to_num(trav).astype(np.int64)] / half_life_traverses)
-    else:
-        extra, weighting = None, None
+    def weighting(ex):
+        if extra == "capture_us":
+            return recency.weights(age_us=t_ref - ex)
+        return recency.weights(age_traverses=ages[np.nan_to_num(ex).astype(np.int64)])
 
     root = store / f"route={man['route']}"
     files = [str(root / f"traverse={t}" / "part-0.parquet") for t in order]

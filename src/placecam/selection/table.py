@@ -375,9 +375,10 @@ def result_matrices(
     """[F x C] matrices of result columns per frame and camera; NaN where there is no row.
 
     Failures carry inf errors (the results schema). A row whose timestamp is not a frame of
-    the dataset is an error naming the file and the row.
+    the dataset is an error naming the file and the row. The ``gpnp`` rows are left out unless
+    ``cameras`` names ``gpnp`` (an arm, :mod:`placecam.selection.arms`).
     """
-    single = (results["camera"] != GPNP).to_numpy()
+    single = (results["camera"] != GPNP).to_numpy() | (GPNP in cameras)
     r = results[single]
     known = pd.Index(timestamps)
     fi = known.get_indexer(r["timestamp"])
@@ -446,8 +447,10 @@ def training_layout(
 ) -> TrainingLayout:
     """The route, places, slices and error matrix of a training traverse."""
     conf = conf or SelectionConfig()
-    if cameras is None:
-        cameras = sorted(set(train_results["camera"]) - {GPNP})
+    if cameras is None:  # the single cameras: not gpnp, its variants or camera subsets
+        from ..data.results import is_multi_camera
+
+        cameras = sorted(c for c in set(train_results["camera"]) if not is_multi_camera(c))
     if not cameras:
         raise InputError("the training results contain no single-camera rows", source)
     frames, gt = sorted_with_ground_truth(train_frames, source, "training")

@@ -106,6 +106,51 @@ CONDITIONS: dict[str, dict] = {
     ),
 }
 
+# The fleet's traverses (the ``fleet`` scenarios): one route driven again and again over five
+# years, each drive on its own date, in its season and weather. Each is a weather template
+# below with its own sun (azimuth, elevation from north towards east), wind phase and date;
+# the world each one sees is the world at its date (``World.mesh(date)``: every change event
+# up to it, ``synth/changes.py``).
+FLEET_TEMPLATES: dict[str, dict] = {
+    "summer": CONDITIONS["training"],
+    "autumn": CONDITIONS["query"],
+    "rain": CONDITIONS["query_timegap"],
+    "overcast": dict(
+        CONDITIONS["training"], sun_strength=0.25, ambient=0.62, season=0.1, fog_density=0.003,
+        haze=(0.66, 0.68, 0.72), contrast=0.82, read_noise=0.012, shot_noise=0.032,
+        exposure_s=0.005, sky_zenith=(0.6, 0.62, 0.66), sky_horizon=(0.7, 0.71, 0.73)),
+    "winter": dict(
+        CONDITIONS["query"], sun_strength=0.55, ambient=0.46, season=1.0, fog_density=0.002,
+        haze=(0.74, 0.76, 0.8), contrast=0.88, exposure=1.08, exposure_s=0.004,
+        sky_zenith=(0.46, 0.58, 0.78), sky_horizon=(0.8, 0.82, 0.86)),
+}
+# name, date, weather, sun azimuth and elevation (deg), hour of the first frame (local)
+FLEET_SCHEDULE: tuple[tuple[str, str, str, float, float, float], ...] = (
+    ("fleet00", "2017-08-11", "summer", 215, 46, 14.0),
+    ("fleet01", "2017-10-26", "autumn", 200, 27, 13.5),
+    ("fleet02", "2018-03-14", "overcast", 150, 35, 10.5),
+    ("fleet03", "2018-07-20", "summer", 170, 58, 12.5),
+    ("fleet04", "2019-01-17", "winter", 190, 16, 12.0),
+    ("fleet05", "2019-09-05", "rain", 120, 40, 9.0),
+    ("fleet06", "2020-05-28", "summer", 250, 38, 16.5),
+    ("fleet07", "2020-11-12", "overcast", 205, 20, 13.0),
+    ("fleet08", "2021-08-19", "summer", 265, 24, 18.0),
+    ("fleet09", "2022-05-03", "rain", 120, 40, 9.5),
+)
+FLEET_TRAVERSES = tuple(row[0] for row in FLEET_SCHEDULE)
+
+
+def _fleet_conditions() -> dict[str, dict]:
+    """The conditions of each fleet traverse, from its template, date, sun and wind phase."""
+    out = {}
+    for k, (name, date, weather, az, el, hour) in enumerate(FLEET_SCHEDULE):
+        out[name] = dict(FLEET_TEMPLATES[weather], date=date, weather=weather, hour=hour,
+                         sun=_sun(az, el), sway_phase=round(1.3 * k + 0.7, 3))
+    return out
+
+
+CONDITIONS.update(_fleet_conditions())
+
 AUTO_EXPOSURE_SIGMA = 0.07  # frame-to-frame auto-exposure wander (log gain, AR(1))
 CAMERA_GAIN_SIGMA = 0.04  # per-camera gain offset (log)
 JPEG_QUALITY = 88

@@ -39,7 +39,7 @@ from .conditions import (
 from .mesh import MeshBuilder
 from .rig import CAMERA_NAMES, Rig
 from .scene import CHUNK_M, MARGIN_BEFORE, World, vehicle
-from .traverses import TRAVERSE_INDEX, TraversePlan, vehicles_at
+from .traverses import TRAVERSE_INDEX, TraversePlan, rig_pose_at, vehicles_at
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,10 @@ class FrameRenderer:
         gain, cam_gain = self._sensor(name)
         self.renderer.set_dynamic(_traffic_vertices(st.world, plan, i, self.parked))
         for k, c in enumerate(CAMERA_NAMES):
-            P = st.rig.true_cam_from_rig[c] * plan.rig_from_world[i]
+            dt = st.rig.offset_us(c)  # an unsynchronized camera: the rig and traffic at t + dt
+            if dt:
+                self.renderer.set_dynamic(_traffic_vertices(st.world, plan, i, self.parked, dt))
+            P = st.rig.true_cam_from_rig[c] * rig_pose_at(plan, i, dt)
             cc = dict(
                 cond,
                 exposure=cond["exposure"] * gain[i] * cam_gain[c],
@@ -144,6 +147,23 @@ class FrameRenderer:
         self.renderer.release()
 
 
+def kapture_frames(plan: TraversePlan, rig: Rig, i: int) -> list:
+    """The kapture frames of planned frame ``i``: one at its timestamp with every camera's
+    image (synchronized), or, with capture offsets, one per camera at its own capture time
+    with the rig's written pose then (the GNSS fix only at the trigger's timestamp)."""
+    from ..data.dataset import Frame
+
+    g = plan.gnss[i]
+    fix = None if not np.isfinite(g).all() else g.copy()
+    ts = int(plan.timestamps[i])
+    if not rig.capture_offset_us:
+        return [Frame(timestamp=ts, images={c: image_name(c, i) for c in CAMERA_NAMES},
+                      rig_from_world=plan.written_rig_from_world[i], gnss=fix)]
+    return [Frame(timestamp=ts + rig.offset_us(c), images={c: image_name(c, i)},
+                  rig_from_world=rig_pose_at(plan, i, rig.offset_us(c), written=True),
+                  gnss=fix if rig.offset_us(c) == 0 else None) for c in CAMERA_NAMES]
+
+
 def default_workers() -> int:
     """One renderer per core this process may use, at most 8 (each holds ~0.5 GB)."""
     try:
@@ -151,6 +171,18 @@ def default_workers() -> int:
     except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
     return max(1, min(8, cores))
+
+
+def load_before_egl() -> None:
+    """Load torchvision's extension now if it is installed (placecam[learned]): loaded after
+    an EGL context of Mesa's llvmpipe exists in the process, it crashes the interpreter
+    (a segmentation fault in its module initializer), so a process that renders in-process
+    and then extracts learned features loads it first (about 2 s, once)."""
+    import importlib.util
+    import sys
+
+    if "torchvision" not in sys.modules and importlib.util.find_spec("torchvision") is not None:
+        import torchvision.ops  # noqa: F401  (its C extension, before the EGL context)
 
 
 class FramePool:
@@ -177,6 +209,7 @@ class FramePool:
         if self.spec.kind == "dask":
             pass  # a cluster per render() call: Dask replaces a worker that dies
         elif self.workers == 1:
+            load_before_egl()
             self.local = FrameRenderer(setup)
         else:
             self._start()
@@ -306,9 +339,11 @@ def save_jpeg(img: np.ndarray, path: Path) -> None:
     atomic_write(path, lambda tmp: tmp.write_bytes(buf.getvalue()))
 
 
-def _traffic_vertices(world: World, plan: TraversePlan, i: int, cache: dict | None = None):
-    """Vertices of the vehicles around frame ``i``; a parked car's are built once (``cache``)."""
-    items = vehicles_at(plan, i, world)
+def _traffic_vertices(world: World, plan: TraversePlan, i: int, cache: dict | None = None,
+                      dt_us: int = 0):
+    """Vertices of the vehicles around frame ``i`` (``dt_us`` after it); a parked car's are
+    built once (``cache``)."""
+    items = vehicles_at(plan, i, world, dt_us)
     if not items:
         return None
     parts = []

@@ -6,11 +6,12 @@ above the road. Camera frame (COLMAP / kapture): x right, y down, z along the op
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..data.dataset import Camera
+from ..errors import InputError
 from ..utils.geometry import Pose
 
 RIG_ID = "rig"
@@ -29,6 +30,9 @@ MOUNTS: dict[str, tuple[tuple[float, float, float], float, float]] = {
 # (standard deviation per axis), as a real extrinsic calibration does.
 CALIB_ROT_SIGMA_DEG = 0.15
 CALIB_POS_SIGMA_M = 0.01
+# Unsynchronized capture (the time-offset ablation, docs/sensitivity.md): with an offset of d
+# ms, camera k of CAMERA_NAMES (FL, FR, SL, SR) captures at t + k d after the frame's trigger
+# t; 0 (every camera at t) is the world's default.
 
 
 def cam_from_rig(position, yaw_deg: float, pitch_deg: float) -> Pose:
@@ -47,6 +51,21 @@ class Rig:
     cameras: dict[str, Camera]
     true_cam_from_rig: dict[str, Pose]
     calib_cam_from_rig: dict[str, Pose]
+    # camera -> capture time after the frame's trigger (microseconds); empty: all at the trigger
+    capture_offset_us: dict[str, int] = field(default_factory=dict)
+
+    def offset_us(self, camera: str) -> int:
+        """When ``camera`` captures, in microseconds after the frame's trigger."""
+        return int(self.capture_offset_us.get(camera, 0))
+
+
+def capture_offsets_us(offset_ms: float) -> dict[str, int]:
+    """Camera -> capture offset (us) of the pattern above; empty for 0 (synchronized)."""
+    if not (0.0 <= float(offset_ms) <= 1000.0):
+        raise InputError(f"must be between 0 and 1000 ms, got {offset_ms!r}", "capture_offset_ms")
+    if float(offset_ms) == 0.0:
+        return {}
+    return {c: int(round(k * float(offset_ms) * 1000.0)) for k, c in enumerate(CAMERA_NAMES)}
 
 
 def small_rotation(rng: np.random.Generator, sigma_deg: float) -> np.ndarray:
@@ -55,7 +74,8 @@ def small_rotation(rng: np.random.Generator, sigma_deg: float) -> np.ndarray:
     return Rotation.from_rotvec(np.radians(rng.normal(0, sigma_deg, 3))).as_matrix()
 
 
-def make_rig(seed: int, width: int = 640, height: int = 480, hfov_deg: float = 65.0) -> Rig:
+def make_rig(seed: int, width: int = 640, height: int = 480, hfov_deg: float = 65.0,
+             capture_offset_ms: float = 0.0) -> Rig:
     f = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
     rng = np.random.default_rng([seed, 3])
     cams, true, calib = {}, {}, {}
@@ -66,4 +86,4 @@ def make_rig(seed: int, width: int = 640, height: int = 480, hfov_deg: float = 6
         dR = small_rotation(rng, CALIB_ROT_SIGMA_DEG)
         dt = rng.normal(0, CALIB_POS_SIGMA_M, 3)
         calib[name] = Pose.from_Rt(dR @ true[name].R, dR @ true[name].tvec + dt)
-    return Rig(cams, true, calib)
+    return Rig(cams, true, calib, capture_offsets_us(capture_offset_ms))

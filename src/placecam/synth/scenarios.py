@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import InputError
+from .conditions import CONDITIONS, FLEET_TRAVERSES
 
 ALL_TRAVERSES = ("mapping", "training", "query", "query_timegap")
 
@@ -34,6 +35,9 @@ class Scenario:
     # (s_start, s_end) along the route centreline: render and write only the frames there;
     # () = the whole route
     stretches: tuple[tuple[float, float], ...] = ()
+    # a fleet world: change events of every kind drawn between these dates (its first and
+    # last drive, synth/changes.py); None: the time-gap world's changes only
+    changes: tuple[str, str] | None = None
 
     def __post_init__(self) -> None:
         end = 0.0
@@ -141,6 +145,17 @@ DEMO_STRETCHES = (
     (9460.0, 9560.0),  # suburban
 )
 
+
+
+def _fleet(name: str, description: str, logs, slice_m: float, traverses: tuple[str, ...],
+           size: tuple[int, int], layout: dict | None = None) -> Scenario:
+    """A fleet scenario: the mapping drive, then ``traverses`` (dated in ``CONDITIONS``),
+    the world's change events drawn between the first drive and the last."""
+    dates = (CONDITIONS[traverses[0]]["date"], CONDITIONS[traverses[-1]]["date"])
+    return Scenario(name, description, logs, slice_m=slice_m, traverses=("mapping", *traverses),
+                    size=size, layout=layout or {}, changes=dates)
+
+
 SCENARIOS: dict[str, Scenario] = {
     "tiny": Scenario(
         "tiny",
@@ -169,6 +184,47 @@ SCENARIOS: dict[str, Scenario] = {
         slice_m=1000.0,
         timegap_range=PAPER_TIMEGAP_RANGE,
         # 360x270 keeps the 10 km experiment (124,000 images) inside 90 minutes on 2 cores
+        size=PAPER_SIZE,
+    ),
+    # The calibration study's stretch (docs/sensitivity.md): the paper route over five 200 m
+    # stretches (1 km), one per log, fixed by the demo's rule (representative_stretch with a
+    # 200 m window: roadside nearest the whole log's, the highway's in the time-gap query's
+    # kilometre, no end in a GNSS dropout), not by any result; in 100 m slices.
+    "paper_stretches": Scenario(
+        "paper_stretches",
+        "the paper route, rendered over five 200 m stretches (one per environment, 1 km): "
+        "the calibration and time-offset studies",
+        PAPER_LOGS,
+        slice_m=100.0,
+        traverses=("mapping", "training", "query"),
+        timegap_range=PAPER_TIMEGAP_RANGE,
+        size=PAPER_SIZE,
+        stretches=((330.0, 530.0), (3360.0, 3560.0), (5430.0, 5630.0), (7520.0, 7720.0),
+                   (8440.0, 8640.0)),
+    ),
+    # The fleet (docs/fleet.md): one route driven by a fleet again and again over the years,
+    # the world changing between the drives (synth/changes.py); a mapping drive with known
+    # poses, then the fleet's drives, each on its date, in its season and weather.
+    "fleet_tiny": _fleet(
+        "fleet_tiny",
+        "60 m of designed urban street and suburb driven by a fleet 8 times over 3 years, at "
+        "160x120, for tests",
+        (("log3", "urban", 40.0), ("log5", "suburban", 20.0)),
+        slice_m=20.0,
+        traverses=FLEET_TRAVERSES[:8],
+        size=(160, 120),
+        layout={
+            "left": [(-60.0, 120.0, "facade")],
+            "right": [(-60.0, 90.0, "facade"), (30.0, 30.0, "trees"), (60.0, 40.0, "houses")],
+        },
+    ),
+    "fleet": _fleet(
+        "fleet",
+        "the five environments, 100 m each (500 m), driven by a fleet 10 times over 5 years, "
+        "at 360x270: the fleet experiment",
+        tuple((f"log{i + 1}", env, 100.0) for i, env in enumerate(ENV_ORDER)),
+        slice_m=50.0,
+        traverses=FLEET_TRAVERSES,
         size=PAPER_SIZE,
     ),
 }

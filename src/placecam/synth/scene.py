@@ -1,10 +1,14 @@
 """The world: logs of environment types along a route, and every object placed beside it.
 
 ``World.generate`` lays out the persistent scene (buildings, walls, fields, trees, parked
-trucks, signs, ...) from a seeded generator; ``World.mesh(epoch)`` turns it into triangles.
-The ``"2022"`` epoch (the time-gap query) applies the changes drawn with the layout: some
-facades re-clad, some trees felled. The layout records where each effect is, for
-``scene.json``; nothing that selects or localizes reads it.
+trucks, signs, ...) from a seeded generator; ``World.mesh(epoch)`` turns the world at a date
+into triangles. The world changes through a dated sequence of persistent change events
+(``World.events``, :mod:`placecam.synth.changes`): the world at a date applies every event up
+to it. The paper's scenarios have the changes drawn with the layout (some facades re-clad,
+some trees felled), all dated between the 2017 drives and the ``"2022"`` time-gap query; a
+fleet world (``changes=(start, end)``) draws events of every kind on dates of their own.
+The layout records where each effect is, for ``scene.json``; nothing that selects or
+localizes reads it.
 """
 
 from __future__ import annotations
@@ -14,6 +18,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .changes import (
+    CONE_TINT,
+    WorldState,
+    as_date,
+    events_json,
+    fleet_events,
+    state_at,
+    timegap_events,
+)
 from .environments import ENVIRONMENTS, Environment
 from .mesh import ALPHA, FOLIAGE, GROUND_CHUNK, UP, MeshBuilder
 from .route import Route
@@ -124,6 +137,8 @@ class World:
     route: Route
     objects: list[dict] = field(default_factory=list)
     segments: list[dict] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)  # dated changes (synth/changes.py)
+    fleet: bool = False  # events of every kind (a fleet world), not the time-gap's only
 
     @property
     def length(self) -> float:
@@ -139,8 +154,11 @@ class World:
 
     # ------------------------------------------------------------------ layout
     @classmethod
-    def generate(cls, seed: int, logs: list[tuple[str, str, float]], layout_overrides=None):
-        """``logs``: (name, environment, length_m) in driving order."""
+    def generate(cls, seed: int, logs: list[tuple[str, str, float]], layout_overrides=None,
+                 changes: tuple[str, str] | None = None):
+        """``logs``: (name, environment, length_m) in driving order. ``changes``: (first,
+        last) date of a fleet's drives, between which change events of every kind are drawn
+        (their own generator: the layout is the same); None: the time-gap world's changes."""
         rng = np.random.default_rng([seed, 1])
         lg, s = [], 0.0
         for name, env, length in logs:
@@ -151,6 +169,11 @@ class World:
         route = Route.generate(rng, -MARGIN_BEFORE, total + MARGIN_AFTER, kappa_max)
         world = cls(seed=seed, logs=lg, route=route)
         world._layout(np.random.default_rng([seed, 2]), layout_overrides or {})
+        if changes is None:
+            world.events = timegap_events(world.objects)
+        else:
+            world.fleet = True
+            world.events = fleet_events(world, np.random.default_rng([seed, 7]), *changes)
         return world
 
     def _layout(self, rng: np.random.Generator, overrides: dict) -> None:
@@ -626,23 +649,36 @@ class World:
             for o in self.objects
             if o["kind"] == "tree" and o["gone"]
         ]
-        return {
+        out = {
             "roadside_segments": self.segments,
             "parked_trucks": trucks,
             "timegap_changed_facades": changed,
             "timegap_felled_trees": felled,
         }
+        if self.fleet:  # the fleet's dated changes (the time-gap keys then say what may change)
+            out["change_events"] = events_json(self.events)
+        return out
 
     # ------------------------------------------------------------------ geometry
+    def state(self, epoch: str = "2017") -> WorldState:
+        """The world at ``epoch`` (a year, its 1 January, or an ISO date): every change event
+        up to it applied (:mod:`placecam.synth.changes`)."""
+        return state_at(self.events, self.objects, as_date(epoch))
+
     def mesh(self, epoch: str = "2017"):
+        """(opaque, alpha-tested) triangles of the world at ``epoch`` (see :meth:`state`)."""
+        st = self.state(epoch)
         mb = MeshBuilder(CHUNK_M, -MARGIN_BEFORE)
-        self._road(mb)
-        later = epoch != "2017"
-        for o in self.objects:
-            getattr(self, "_mesh_" + o["kind"])(mb, o, later)
+        self._road(mb, st)
+        for i, o in enumerate(self.objects):
+            o = st.object(i, o)
+            if o is not None:
+                getattr(self, "_mesh_" + o["kind"])(mb, o)
+        for o in st.extra:
+            getattr(self, "_mesh_" + o["kind"])(mb, o)
         return mb.build(), mb.build(alpha=True)
 
-    def _road(self, mb: MeshBuilder):
+    def _road(self, mb: MeshBuilder, st: WorldState | None = None):
         r = self.route
         step = 2.0
         s_vals = np.arange(r.s[0], r.s[-1] - step, step)
@@ -671,8 +707,10 @@ class World:
             strip(edge, 60.0, env.ground, z=verge_z(env), grime=0.3)
             strip(-60.0, -edge, env.ground, z=verge_z(env), grime=0.3)
             # markings: dashed lane separators, edge lines, centre line or median barrier
-            white = (1, 1, 1)
-            dash = (s % 12.0) < 3.0
+            # (worn or repainted where a change event says so)
+            bright, phase = (1.0, 0.0) if st is None else st.marking(s)
+            white = (1, 1, 1) if bright == 1.0 else (bright,) * 3
+            dash = ((s + phase) % 12.0) < 3.0
             for side in (1, -1):
                 for k in range(1, env.lanes):
                     if dash:
@@ -685,8 +723,9 @@ class World:
                 mb.wall(s, c0 - 0.3 * n0, c1 - 0.3 * n1, 0, 0.9, "barrier", grime=0.3)
                 mb.wall(s, c1 + 0.3 * n1, c0 + 0.3 * n0, 0, 0.9, "barrier", grime=0.3)
             else:
+                yellow = (1.0, 0.8, 0.2) if bright == 1.0 else (bright, 0.8 * bright, 0.2 * bright)
                 for off in (-0.12, 0.12):
-                    strip(off - 0.05, off + 0.05, "marking", z=0.01, tint=(1.0, 0.8, 0.2))
+                    strip(off - 0.05, off + 0.05, "marking", z=0.01, tint=yellow)
         # one large ground plane under everything, for the far field and the horizon
         lo = r.xy.min(0) - 800
         hi = r.xy.max(0) + 800
@@ -701,12 +740,12 @@ class World:
         dc = side * (dnear + depth / 2)
         return sm, c + dc * n, float(h), s1 - s0, depth
 
-    def _mesh_building(self, mb, o, later):
+    def _mesh_building(self, mb, o, later: bool = False):
+        """A building as ``o`` has it (the object at the date, :meth:`mesh`); ``later`` is
+        the one-epoch world's flag, no longer read (changes are events now)."""
         side = 1 if o["side"] == "left" else -1
         sm, c, h, length, depth = self._frame_box(o["s0"], o["s1"], o["dnear"], o["depth"], side)
-        layer, u = (
-            (o["alt_layer"], o["alt_u"]) if (later and o["changed"]) else (o["layer"], o["u"])
-        )
+        layer, u = o["layer"], o["u"]  # as the date has it (synth/changes.py)
         # blank walls stay blank; sound walls weather a little
         grime = {"concrete": 0.0, "facade_repetitive": 0.0, "sound_wall": 0.35}.get(layer, 0.5)
         mb.box(
@@ -735,11 +774,11 @@ class World:
                 sm, a, b, 0.0, LAYERS[lay][1] * 0.9, lay, u_off=o["shop_u"], out=0.05, grime=0.3
             )
 
-    def _mesh_house(self, mb, o, later):
+    def _mesh_house(self, mb, o):
         side = 1 if o["side"] == "left" else -1
         sm, c, h, length, depth = self._frame_box(o["s0"], o["s1"], o["dnear"], o["depth"], side)
-        u = o["u"] + (0.5 if (later and o["changed"]) else 0.0)
-        tint = tuple(np.array(o["tint"]) * (0.8 if (later and o["changed"]) else 1.0))
+        u = o["u"]
+        tint = tuple(np.array(o["tint"]) * 1.0)
         mb.box(
             sm,
             c,
@@ -786,9 +825,7 @@ class World:
                 tint=tint,
             )
 
-    def _mesh_tree(self, mb, o, later):
-        if later and o["gone"]:
-            return
+    def _mesh_tree(self, mb, o):
         c = self.route.to_world(o["s"], o["d"])
         tr = 0.18
         mb.box(o["s"], c, 0.0, 2 * tr, 2 * tr, 0.0, o["trunk"] + 1.0, "bark")
@@ -806,7 +843,7 @@ class World:
                 mat=FOLIAGE + ALPHA + o["autumn"] * 0.001,
             )
 
-    def _mesh_hedge(self, mb, o, later):
+    def _mesh_hedge(self, mb, o):
         s = o["s0"]
         while s < o["s1"] - 0.5:
             b = min(s + 10, o["s1"])
@@ -826,7 +863,7 @@ class World:
             )
             s = b
 
-    def _mesh_fence(self, mb, o, later):
+    def _mesh_fence(self, mb, o):
         side = 1 if o["side"] == "left" else -1
         s = o["s0"]
         while s < o["s1"] - 0.5:
@@ -838,17 +875,17 @@ class World:
             mb.wall(s, b_, a_, 0.0, 2.0, "fence", mat=ALPHA)
             s = b
 
-    def _mesh_truck(self, mb, o, later):
+    def _mesh_truck(self, mb, o):
         c, _, n, h = self.route.frame(o["s"])
         vehicle(mb, o["s"], c + o["d"] * n, float(h), o["length"], 2.5, 3.6, "truck", o["tint"])
 
-    def _mesh_car(self, mb, o, later):
+    def _mesh_car(self, mb, o):
         c, _, n, h = self.route.frame(o["s"])
         vehicle(
             mb, o["s"], c + o["d"] * n, float(h) + o["heading"], 4.5, 1.8, 1.5, "paint", o["tint"]
         )
 
-    def _mesh_lot(self, mb, o, later):
+    def _mesh_lot(self, mb, o):
         side = 1 if o["side"] == "left" else -1
         r = self.route
         s = o["s0"]
@@ -867,7 +904,7 @@ class World:
             mb.ground(s, pts, "asphalt", z=z, grime=0.5)
             s = b
 
-    def _mesh_pole(self, mb, o, later):
+    def _mesh_pole(self, mb, o):
         c = self.route.to_world(o["s"], o["d"])
         _, _, n, h = self.route.frame(o["s"])
         mb.box(o["s"], c, float(h), 0.22, 0.22, 0.0, 7.5, "paint", tint=(0.45, 0.45, 0.48))
@@ -884,7 +921,7 @@ class World:
             tint=(0.45, 0.45, 0.48),
         )
 
-    def _mesh_post(self, mb, o, later):
+    def _mesh_post(self, mb, o):
         c, _, n, h = self.route.frame(o["s"])
         p = c + o["d"] * n
         mb.box(o["s"], p, float(h), 0.15, 0.15, 0.0, 0.8, "paint", tint=(0.55, 0.55, 0.5))
@@ -900,7 +937,7 @@ class World:
             tint=(0.75, 0.76, 0.78),
         )
 
-    def _mesh_sign(self, mb, o, later):
+    def _mesh_sign(self, mb, o):
         c, t, n, h = self.route.frame(o["s"])
         p = c + o["d"] * n
         for off in (-2.6, 2.6):
@@ -910,7 +947,7 @@ class World:
         a, b = p + 3.0 * n, p - 3.0 * n  # viewer (looking along +t) sees left = +n
         mb.board(o["s"], a, b, 3.0, 5.5, "sign", 0.4, u_off=o["u"])
 
-    def _mesh_patch(self, mb, o, later):
+    def _mesh_patch(self, mb, o):
         c, _, _, h = self.route.frame(o["s"])
         p = self.route.to_world(o["s"], o["d"])
         a = float(h) + o["turn"]
@@ -921,7 +958,7 @@ class World:
             o["s"], pts, "asphalt", z=0.006, tint=(o["tint"],) * 3, grime=0.4, uv_scale=(5.3, 5.3)
         )
 
-    def _mesh_furniture(self, mb, o, later):
+    def _mesh_furniture(self, mb, o):
         c, t, n, h = self.route.frame(o["s"])
         p = c + o["d"] * n
         length, width, height = FURNITURE_SIZE_M[o["item"]]
@@ -950,7 +987,7 @@ class World:
             a, b = a - 0.06 * t, b - 0.06 * t
         mb.board(o["s"], a, b, 1.9, 2.65, "sign", 0.03, u_off=o["u"], tint=o["tint"])
 
-    def _mesh_billboard(self, mb, o, later):
+    def _mesh_billboard(self, mb, o):
         c, t, n, _ = self.route.frame(o["s"])
         side = 1 if o["d"] > 0 else -1
         p = c + o["d"] * n
@@ -974,7 +1011,7 @@ class World:
             back_tint=(0.45, 0.45, 0.45),
         )
 
-    def _mesh_overpass(self, mb, o, later):
+    def _mesh_overpass(self, mb, o):
         c, t, n, h = self.route.frame(o["s"])
         # the deck: a concrete box across the road, 12 m wide along the route
         mb.box(
@@ -1017,7 +1054,29 @@ class World:
             p = c - (DECK_LENGTH_M / 2 + 0.05) * t - 0.5 * o["piers"][1] * n
             mb.wall(o["s"], p + 3.0 * n, p - 3.0 * n, 5.0, 7.3, "sign", u_off=o["u"])
 
-    def _mesh_distant(self, mb, o, later):
+    def _mesh_cone(self, mb, o):
+        c, _, _, h = self.route.frame(o["s"])
+        p = self.route.to_world(o["s"], o["d"])
+        mb.box(o["s"], p, float(h), 0.4, 0.4, 0.0, 0.04, "paint", tint=(0.1, 0.1, 0.1))
+        mb.box(o["s"], p, float(h), 0.26, 0.26, 0.04, 0.72, "paint", tint=CONE_TINT, grime=0.2)
+        mb.box(o["s"], p, float(h), 0.28, 0.28, 0.42, 0.54, "paint", tint=(0.95, 0.95, 0.95))
+
+    def _mesh_works_barrier(self, mb, o):
+        _, _, n, h = self.route.frame(o["s"])
+        p = self.route.to_world(o["s"], o["d"])
+        mb.box(o["s"], p, float(h), 2.0, 0.1, 0.3, 1.0, "paint", tint=o["tint"], grime=0.3)
+        for k in (-0.8, 0.8):
+            q = p + k * np.array([np.cos(h), np.sin(h)])
+            mb.box(o["s"], q, float(h), 0.12, 0.6, 0.0, 0.3, "paint", tint=(0.2, 0.2, 0.2))
+
+    def _mesh_works_sign(self, mb, o):
+        _, _, n, h = self.route.frame(o["s"])
+        p = self.route.to_world(o["s"], o["d"])
+        mb.box(o["s"], p, float(h), 0.1, 0.1, 0.0, 1.3, "paint", tint=(0.5, 0.5, 0.5))
+        a, b = p + 0.6 * n, p - 0.6 * n  # facing the ego traffic (looking along +t)
+        mb.board(o["s"], a, b, 1.3, 2.5, "sign", 0.04, u_off=o["u"], tint=(1.0, 0.65, 0.15))
+
+    def _mesh_distant(self, mb, o):
         c, _, n, h = self.route.frame(o["s"])
         mb.box(
             o["s"],

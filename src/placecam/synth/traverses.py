@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..utils.geometry import Pose, matrix_to_quat
+from .conditions import FLEET_TRAVERSES
 from .environments import ENVIRONMENTS
 from .rig import RIG_HEIGHT_M
 from .scene import World
@@ -39,7 +40,10 @@ VEHICLE_SIZES_M = {
 }
 SLAM_POS_SIGMA_M = (0.03, 0.03, 0.02)
 SLAM_ROT_SIGMA_DEG = (0.05, 0.05, 0.1)  # roll, pitch, yaw
-TRAVERSE_INDEX = {"mapping": 0, "training": 1, "query": 2, "query_timegap": 3}
+# The index that seeds a traverse's drive, sensors and image noise: the paper scenarios' four
+# traverses 0-3, the fleet's drives 10, 11, ... (synth.conditions.FLEET_SCHEDULE).
+TRAVERSE_INDEX = {"mapping": 0, "training": 1, "query": 2, "query_timegap": 3,
+                  **{name: 10 + k for k, name in enumerate(FLEET_TRAVERSES)}}
 MAX_LATERAL_OFFSET_M = 3.0  # of a later traverse from the mapping drive at the same s
 
 
@@ -67,6 +71,28 @@ class TraversePlan:
         from ..utils.geometry import route_arclength
 
         return route_arclength(self.positions)
+
+
+def rig_pose_at(plan: TraversePlan, i: int, dt_us: int = 0, written: bool = False) -> Pose:
+    """``rig_from_world`` ``dt_us`` microseconds after frame ``i`` (an unsynchronized camera's
+    capture time): the frame's own pose for 0, else the pose between the two planned frames
+    around that time (rotation slerp, position lerp: :func:`placecam.data.time_groups.
+    interpolate_pose`); after the last frame, its attitude moved on at its velocity.
+    ``written``: of the poses trajectories.txt holds (the mapping drive's SLAM-like estimate)
+    instead of the true ones."""
+    poses = plan.written_rig_from_world if written else plan.rig_from_world
+    if dt_us == 0:
+        return poses[i]
+    from ..data.time_groups import interpolate_pose
+
+    t = int(plan.timestamps[i]) + int(dt_us)
+    k = int(np.searchsorted(plan.timestamps, t, side="right")) - 1
+    if k >= len(poses) - 1:
+        last = poses[-1]
+        centre = last.center + plan.velocity[-1] * (t - int(plan.timestamps[-1])) / 1e6
+        return Pose(last.qvec, -last.R @ centre)
+    t0, t1 = int(plan.timestamps[k]), int(plan.timestamps[k + 1])
+    return interpolate_pose(poses[k], poses[k + 1], (t - t0) / (t1 - t0))
 
 
 def _ar1(rng, n, sigma, corr):
@@ -314,9 +340,15 @@ def _parked_cars(rng, world: World, plan: TraversePlan) -> list[dict]:
     return out
 
 
-def vehicles_at(plan: TraversePlan, i: int, world: World):
-    """(s, d, heading offset, vehicle dict) of the traffic around frame ``i``."""
+def vehicles_at(plan: TraversePlan, i: int, world: World, dt_us: int = 0):
+    """(s, d, heading offset, vehicle dict) of the traffic around frame ``i``, ``dt_us``
+    microseconds after it (an unsynchronized camera's capture: the ego vehicle's route
+    position then, interpolated in time, plus each vehicle's relative position then)."""
     t = plan.timestamps[i] / 1e6
+    s_ego = plan.s[i]
+    if dt_us:
+        t_us = int(plan.timestamps[i]) + int(dt_us)
+        t, s_ego = t_us / 1e6, float(np.interp(t_us, plan.timestamps, plan.s))
     out = []
     for v in plan.vehicles:
         if v["direction"] == "parked":
@@ -328,5 +360,5 @@ def vehicles_at(plan: TraversePlan, i: int, world: World):
         rel = v["rel0_m"] + v["vrel_mps"] * (t - v["t0_s"])
         if abs(rel) > 150 or i - v["frame"] > 400:
             continue
-        out.append((plan.s[i] + rel, v["d_m"], 0.0 if v["direction"] == "same" else np.pi, v))
+        out.append((s_ego + rel, v["d_m"], 0.0 if v["direction"] == "same" else np.pi, v))
     return out

@@ -30,7 +30,14 @@ from ..errors import InputError
 from ..utils.fileio import read_json, write_json, write_table
 from ..utils.geometry import route_arclength
 from .conditions import CONDITIONS, JPEG_QUALITY
-from .render_frames import FramePool, RenderSetup, default_workers, frame_rendered, image_name
+from .render_frames import (
+    FramePool,
+    RenderSetup,
+    default_workers,
+    frame_rendered,
+    image_name,
+    kapture_frames,
+)
 from .rig import (
     CALIB_POS_SIGMA_M,
     CALIB_ROT_SIGMA_DEG,
@@ -40,7 +47,12 @@ from .rig import (
 )
 from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario
 from .scene import World
-from .traverses import SLAM_POS_SIGMA_M, SLAM_ROT_SIGMA_DEG, TraversePlan, plan_traverse
+from .traverses import (
+    SLAM_POS_SIGMA_M,
+    SLAM_ROT_SIGMA_DEG,
+    TraversePlan,
+    plan_traverse,
+)
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +65,13 @@ STRETCH_MAP_MARGIN_M = 10.0
 # frame (one frame spacing), so that every query frame of the stretch lies in its slices
 STRETCH_EDGE_M = 1.0
 EPOCH = {"mapping": "2017", "training": "2017", "query": "2017", "query_timegap": "2022"}
+
+
+def traverse_epoch(name: str) -> str:
+    """The world a traverse sees: a paper traverse's epoch, a fleet traverse's date."""
+    return EPOCH[name] if name in EPOCH else CONDITIONS[name]["date"]
+
+
 FORMAT_VERSION = 1
 # Bumped whenever the same arguments would render different images (a folder made by another
 # version is not resumed into): 2 = wind in the foliage, parked cars, two-scale stains;
@@ -76,17 +95,19 @@ def build(
     length_m: float | None = None,
     gnss_sigma_m: float = 2.0,
 ):
-    """The world, the rig and the plans of all four traverses (no rendering)."""
+    """The world, the rig and the plans of all four traverses, or of a fleet scenario's
+    own (no rendering)."""
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     if isinstance(scenario, str) and scenario not in SCENARIOS:
         raise InputError(f"unknown scenario {scenario!r}; known: {sorted(SCENARIOS)}")
     if length_m is not None and not (10.0 <= float(length_m) <= 20000.0):
         raise InputError(f"--length-m must be between 10 and 20000, got {length_m}")
     sc = sc.scaled(length_m)
-    world = World.generate(seed, list(sc.logs), sc.layout)
+    world = World.generate(seed, list(sc.logs), sc.layout, changes=sc.changes)
     L = world.length
     plans = {}
-    for name in ALL_TRAVERSES:
+    # a fleet scenario plans its own traverses (the mapping drive first), the others all four
+    for name in sc.traverses if sc.changes else ALL_TRAVERSES:
         if name == "mapping":
             rng_s = (-MAPPING_MARGIN_M, L + MAPPING_MARGIN_M)
         elif name == "query_timegap" and sc.timegap_range is not None:
@@ -123,6 +144,7 @@ def generate(
     workers: int | None = None,
     executor: str | None = None,
     scheduler: str | None = None,
+    capture_offset_ms: float = 0.0,
 ) -> dict[str, Path]:
     """Generate the synthetic dataset; returns traverse name -> kapture folder.
 
@@ -134,15 +156,16 @@ def generate(
     scenario: every frame in its stretches), and a later call without ``frames`` renders the
     rest. ``workers``: renderer processes (default one per core, at most 8); the images are
     the same bytes for any number. ``executor``/``scheduler``: where the renderer processes run
-    (``"local"`` or ``"dask"``, docs/scaling.md).
+    (``"local"`` or ``"dask"``, docs/scaling.md). ``capture_offset_ms``: unsynchronized
+    cameras, FL at the trigger and each next camera this much later (:mod:`.rig`).
     """
     out = Path(out_dir)
     sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
     width, height = size or sc.size
     names = list(traverses or sc.traverses)
     for n in names:
-        if n not in ALL_TRAVERSES:
-            raise InputError(f"unknown traverse {n!r}; known: {list(ALL_TRAVERSES)}")
+        if n not in plans:
+            raise InputError(f"unknown traverse {n!r}; known: {list(plans)}")
     keep = kept_frames(sc, plans)
     empty = [n for n in names if len(keep[n]) == 0]
     if empty:
@@ -150,16 +173,18 @@ def generate(
                          "stretch")
     if frames is not None:
         frames = _check_frames(frames, names, plans)
-    rig = make_rig(seed, width, height)
+    rig = make_rig(seed, width, height, capture_offset_ms=capture_offset_ms)
     out.mkdir(parents=True, exist_ok=True)
     desc = scene_description(sc, seed, world, rig, plans, names, (width, height), gnss_sigma_m,
                              keep)
     desc["length_m_argument"] = None if length_m is None else float(length_m)
+    if rig.capture_offset_us:  # unsynchronized cameras (rig.capture_offsets_us)
+        desc["capture_offset_ms"] = float(capture_offset_ms)
+        desc["frames"]["timestamps"] = "microseconds; camera k of FL, FR, SL, SR at the " \
+            "frame's trigger + k x capture_offset_ms"
     _check_resumable(out / "scene.json", desc)
     write_json(out / "scene.json", desc)
-    logs = (stretch_logs_table(world, plans["training"], keep["training"], sc.stretches)
-            if sc.stretches else logs_table(world, plans["training"]))
-    write_table(logs, out / "logs.csv")
+    write_table(scenario_logs(sc, world, plans, keep), out / "logs.csv")
     m = plans["mapping"]
     write_trajectories(
         {(int(m.timestamps[i]), RIG_ID): m.rig_from_world[i] for i in keep["mapping"]},
@@ -176,7 +201,8 @@ def generate(
                 todo = sorted(set(todo) & set(frames[name]))
             if todo:
                 if pool is None:
-                    setup = RenderSetup(world, rig, plans, EPOCH, seed, width, height)
+                    epochs = {t: traverse_epoch(t) for t in plans}
+                    setup = RenderSetup(world, rig, plans, epochs, seed, width, height)
                     pool = FramePool(setup, default_workers() if workers is None else workers,
                                      executor=executor, scheduler=scheduler)
                 _render_traverse(pool, name, path, todo, progress)
@@ -186,6 +212,16 @@ def generate(
         if pool is not None:
             pool.close()
     return result
+
+
+def scenario_logs(sc: Scenario, world: World, plans: dict[str, TraversePlan],
+                  keep: dict[str, np.ndarray]) -> pd.DataFrame:
+    """logs.csv: the logs (or stretches) measured along the training drive; a fleet has no
+    training traverse, and its first drive (which the replay trains on) serves."""
+    train = "training" if "training" in plans else sc.traverses[1]
+    if sc.stretches:
+        return stretch_logs_table(world, plans[train], keep[train], sc.stretches)
+    return logs_table(world, plans[train])
 
 
 def _check_frames(frames: dict, names: list[str], plans: dict) -> dict[str, list[int]]:
@@ -210,6 +246,7 @@ _RESUME_KEYS = (
     "length_m_argument",
     "image_size",
     "gnss_sigma_m",
+    "capture_offset_ms",
 )
 
 
@@ -266,6 +303,8 @@ def _write_kapture(path: Path, rig, plan: TraversePlan, name: str, keep: np.ndar
                 gnss=None if not np.isfinite(g).all() else g.copy(),
             )
         )
+    if rig.capture_offset_us:  # a kapture frame per camera, at its own capture time
+        frames = [f for i in keep for f in kapture_frames(plan, rig, int(i))]
     trav = Traverse(
         name=name,
         root=path,
@@ -449,7 +488,7 @@ def _traverse_json(name: str, plan: TraversePlan, names: list[str], keep: np.nda
         "generated": name in names,
         "frames": int(len(keep)),
         "conditions": CONDITIONS[name],
-        "epoch": EPOCH[name],
+        "epoch": traverse_epoch(name),
         "s_range_m": [round(float(plan.s[0]), 3), round(float(plan.s[-1]), 3)],
         "first_timestamp": int(plan.timestamps[0]),
         "lanes": plan.lanes,

@@ -37,6 +37,12 @@ log = logging.getLogger(__name__)
 
 EXECUTORS = ("local", "dask")
 RETRIES = 1  # extra runs of a task that raised (a worker that dies is the scheduler's)
+# Dask's nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536 (memory handed back to the
+# OS at every free of 64 kB): localization, many small numpy arrays per image, then ran 25 %
+# slower in the worker than in this process (benchmarks/results/executor.md). Our own
+# LocalCluster leaves glibc's default (a dynamic threshold); docs/scaling.md says how to do the
+# same on a cluster of one's own.
+LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 @dataclass(frozen=True)
@@ -249,6 +255,7 @@ class _Dask:
 
 def _connect(spec: ExecutorSpec, env: dict[str, str]):
     """A Client of ``spec.scheduler``, or of a LocalCluster of ``spec.workers`` processes."""
+    import dask
     from distributed import Client, LocalCluster
 
     if spec.scheduler is not None:
@@ -257,9 +264,10 @@ def _connect(spec: ExecutorSpec, env: dict[str, str]):
         except (OSError, TimeoutError) as exc:
             raise InputError(f"cannot reach the Dask scheduler: {exc}",
                              f"scheduler {spec.scheduler}") from exc
-    cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR,
-                           env={k: "1" for k in THREAD_VARS} | env)
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR,
+                               env={k: "1" for k in THREAD_VARS} | env)
     client = Client(cluster)
     client._placecam_cluster = cluster
     return client

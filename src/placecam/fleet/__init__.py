@@ -1,0 +1,1 @@
+"""Fleet learning over a sequence of traverses of one route."""
