@@ -37,6 +37,7 @@ import pandas as pd
 from ..data.frames import sorted_with_ground_truth
 from ..data.results import FAILURE_RECALL, RECALL_THRESHOLDS
 from ..errors import InputError
+from ..evaluate import recall_column
 from ..selection.arms import arm_compute, rig_cameras
 from ..selection.cost import CostConfig
 from ..selection.exploration import ExplorationConfig, explore, kernel_costs
@@ -310,7 +311,7 @@ def _score(p: _Prepared, arm: np.ndarray, extra: np.ndarray, lay: _Layout,
     count = np.bincount(p.slice_id[on], minlength=n_sl)
     for j, (tt, rr) in enumerate(conf.thresholds):
         hit = (t <= tt) & (r <= rr)
-        rec[f"recall_{tt:g}_{rr:g}"] = 100.0 * hit[on].mean() if on.any() else np.nan
+        rec[recall_column(tt, rr)] = 100.0 * hit[on].mean() if on.any() else np.nan
         per = np.bincount(p.slice_id[on], weights=hit[on], minlength=n_sl)
         fail = (count > 0) & (per < conf.failure_recall[j] * count - 1e-9)
         failed[f"failed_slices_{j}"] = int(fail.sum())

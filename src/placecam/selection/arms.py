@@ -27,7 +27,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..data.results import GPNP, GPNP_ALONE, GPNP_WEIGHTED, SUBSET_PREFIX, subset_name
+from ..data.results import (
+    GPNP,
+    GPNP_VARIANTS,
+    SUBSET_PREFIX,
+    subset_name,
+)
 from ..errors import InputError
 from ..utils.validate import one_of, positive
 from .cost import expected_cost
@@ -41,7 +46,7 @@ from .table import (
 )
 
 ARM_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")  # the store's names
-ALL_CAMERA_ARMS = (GPNP, GPNP_ALONE, GPNP_WEIGHTED)
+ALL_CAMERA_ARMS = tuple(GPNP_VARIANTS.values())  # gpnp, gpnp_alone, gpnp_weighted
 SETTING_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")  # no ".": it ends an arm
 COMPUTE_UNITS = ("cameras", "seconds")
 

@@ -193,15 +193,13 @@ def prepare_level(sources: dict[str, Path], level_dir: Path, level: CalibrationL
     return out
 
 
-def _label(t: float, r: float) -> str:
-    return f"{t:g}_{r:g}"
-
-
 def _recall_and_failures(flags: np.ndarray, slice_id: np.ndarray, conf) -> dict:
     """Recall (%) per tolerance and failed slices (recall below the failure fraction)."""
+    from ..evaluate import recall_column
+
     out = {}
     for j, (t, r) in enumerate(conf.thresholds):
-        out[f"recall_{_label(t, r)}"] = 100.0 * float(flags[:, j].mean()) if len(flags) else np.nan
+        out[recall_column(t, r)] = 100.0 * float(flags[:, j].mean()) if len(flags) else np.nan
         per_slice = pd.Series(flags[:, j]).groupby(slice_id).mean()
         out[f"failed_slices_{j}"] = int((per_slice < conf.failure_recall[j]).sum())
     out["total_slices"] = int(len(np.unique(slice_id)))

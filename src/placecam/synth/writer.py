@@ -131,6 +131,19 @@ def kept_frames(sc: Scenario, plans: dict[str, TraversePlan]) -> dict[str, np.nd
     }
 
 
+def _write_descriptions(out: Path, desc: dict, sc, world, plans, keep) -> None:
+    """scene.json (refused if an earlier run wrote another), logs.csv and the mapping
+    traverse's true rig poses."""
+    _check_resumable(out / "scene.json", desc)
+    write_json(out / "scene.json", desc)
+    write_table(scenario_logs(sc, world, plans, keep), out / "logs.csv")
+    m = plans["mapping"]
+    write_trajectories(
+        {(int(m.timestamps[i]), RIG_ID): m.rig_from_world[i] for i in keep["mapping"]},
+        out / "truth" / "mapping_trajectories.txt",
+    )
+
+
 def generate(
     out_dir: str | Path,
     scenario: str = "demo",
@@ -182,14 +195,7 @@ def generate(
         desc["capture_offset_ms"] = float(capture_offset_ms)
         desc["frames"]["timestamps"] = "microseconds; camera k of FL, FR, SL, SR at the " \
             "frame's trigger + k x capture_offset_ms"
-    _check_resumable(out / "scene.json", desc)
-    write_json(out / "scene.json", desc)
-    write_table(scenario_logs(sc, world, plans, keep), out / "logs.csv")
-    m = plans["mapping"]
-    write_trajectories(
-        {(int(m.timestamps[i]), RIG_ID): m.rig_from_world[i] for i in keep["mapping"]},
-        out / "truth" / "mapping_trajectories.txt",
-    )
+    _write_descriptions(out, desc, sc, world, plans, keep)
     result: dict[str, Path] = {}
     pool = None
     try:
