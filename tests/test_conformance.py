@@ -136,6 +136,23 @@ def test_a_pairs_file_serves_as_the_prior(world, original, tmp_path, layout):
     assert _recall(df) >= _recall(original) - 0.05
 
 
+def test_pairs_naming_only_other_cameras_map_images_are_named(world, tmp_path, caplog):
+    """hloc's retrieval over the whole database pairs a query image with any camera's map
+    images; a camera's own map cannot use another camera's: the warning says so."""
+    cams = sorted({q.split("/")[0] for q, _, _ in _pairs_from_truth(world)})
+    other = {c: cams[(i + 1) % len(cams)] for i, c in enumerate(cams)}
+    pairs = [(q, other[m.split("/")[0]] + m[m.index("/"):], s)
+             for q, m, s in _pairs_from_truth(world)]
+    path = tmp_path / "pairs.txt"
+    path.write_text("".join(f"{q} {m}\n" for q, m, _ in pairs))
+    df = _localize(world, world["query"], tmp_path / "r.parquet", gpnp=False,
+                   conf={"pairs": str(path)})
+    assert not df["success"].any()
+    n = len({q for q, _, _ in pairs})
+    assert (f"pairs.txt: {n} query images have pairs only with map images their camera's map "
+            "does not hold (first: ") in caplog.text
+
+
 def test_a_pairs_file_naming_missing_images_is_refused_before_work(world, tmp_path):
     path = tmp_path / "pairs.txt"
     path.write_text("FL/001000.png FL/000003.png\nFL/001000.png FL/999999.png\n")

@@ -1,5 +1,6 @@
-"""The demo (the README's first command) gives the stored values: data, features, maps, results
-(runtime aside), selection and evaluation, digest for digest."""
+"""The demo (the README's first command) gives the stored values: images, frames, keypoints,
+3D points, localized images and their errors, the chosen cameras, recall and failed slices,
+within the tolerances that hold across machines (placecam.utils.fingerprint)."""
 
 import json
 from pathlib import Path
@@ -8,16 +9,16 @@ import pytest
 
 from placecam.config import preset
 from placecam.experiment import run_experiment
-from placecam.utils.fingerprint import output_fingerprint
+from placecam.utils.fingerprint import output_summary, summary_mismatches
 
-FINGERPRINT = Path(__file__).parent / "data" / "fingerprint_demo.json"
+SUMMARY = Path(__file__).parent / "data" / "summary_demo.json"
 
 
 @pytest.mark.slow
-def test_the_demo_equals_its_stored_fingerprint(tmp_path):
+def test_the_demo_gives_its_stored_summary(tmp_path):
     conf = preset("demo")
     run_experiment(conf, tmp_path / "demo", echo=lambda s: None)
-    got = output_fingerprint(tmp_path / "demo")
-    want = json.loads(FINGERPRINT.read_text())
-    assert {k: v for k, v in got.items() if got[k] != want.get(k)} == {}
-    assert set(got) == set(want)
+    got = output_summary(tmp_path / "demo")
+    assert summary_mismatches(got, json.loads(SUMMARY.read_text())) == {}
+    assert got["eval/query/dynamic/.25m/2deg/recall"] == pytest.approx(69.2, abs=2.0)
+    assert got["eval/query/static/.25m/2deg/recall"] == pytest.approx(65.8, abs=2.0)

@@ -61,19 +61,21 @@ def test_numbers_are_consistent(tiny):
     assert np.isfinite(res.loc[res.success, "t_err_m"]).all()
 
 
-FINGERPRINT = Path(__file__).parent / "data" / "fingerprint_tiny_e2e.json"
+SUMMARY = Path(__file__).parent / "data" / "summary_tiny_e2e.json"
 
 
-def test_outputs_equal_the_stored_fingerprint(tiny):
-    """Data, features, maps, results (runtime aside), selection and evaluation tables are the
-    same values as the stored fingerprint: a change of code that changes a number fails here.
-    After a deliberate change (a new world version, a new default), store the new one with
-    ``python -c "from placecam.utils.fingerprint import output_fingerprint; ..."``."""
+def test_outputs_give_the_stored_summary(tiny):
+    """Images, frames, keypoints, 3D points, localized images and their errors, the chosen
+    cameras, recall and failed slices are the stored values within the tolerances that hold
+    across machines: a change of code that changes behaviour fails here. After a deliberate
+    change (a new world version, a new default), store the new one with
+    ``python benchmarks/fingerprint.py EXP --out tests/data/summary_tiny_e2e.json``; for a
+    bit-exact check of a refactoring on one machine, compare ``--digests`` before and after."""
+    from placecam.utils.fingerprint import output_summary, summary_mismatches
+
     exp, _, _ = tiny
-    want = json.loads(FINGERPRINT.read_text())
-    got = output_fingerprint(exp)
-    assert {k: got.get(k) for k in want} == want
-    assert set(got) == set(want)
+    want = json.loads(SUMMARY.read_text())
+    assert summary_mismatches(output_summary(exp), want) == {}
 
 
 def test_second_run_skips_every_stage(tiny):

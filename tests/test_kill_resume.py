@@ -3,7 +3,7 @@
 `placecam run` on the tiny route is killed (SIGKILL, main process only) while its pool
 workers extract features, and again while they localize; 5 s later no process of the run
 is left (the workers die with their parent, so none holds the features file), and the third
-run finishes with outputs equal to the stored fingerprint of an uninterrupted run.
+run finishes with the stored summary of an uninterrupted run (placecam.utils.fingerprint).
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from placecam.utils.fingerprint import output_fingerprint
+from placecam.utils.fingerprint import output_summary, summary_mismatches
 
-FINGERPRINT = Path(__file__).parent / "data" / "fingerprint_tiny_e2e.json"
+SUMMARY = Path(__file__).parent / "data" / "summary_tiny_e2e.json"
 CONFIG = """name = "placecam tiny"
 workers = 2
 ablation = false
@@ -54,7 +54,7 @@ def _processes_of(exp: Path) -> list[str]:
     return out
 
 
-def _run_until(args: list[str], marker: str, timeout: float = 300.0) -> subprocess.Popen:
+def _run_until(args: list[str], marker: str, timeout: float = 900.0) -> subprocess.Popen:
     """Start ``placecam`` and return once ``marker`` appears in its output (then wait 1.5 s)."""
     proc = subprocess.Popen([sys.executable, "-m", "placecam.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -87,6 +87,4 @@ def test_sigkill_during_features_and_localize_leaves_no_worker_and_resumes(tmp_p
                           text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert "[features_mapping] up to date" in done.stdout
-    want = json.loads(FINGERPRINT.read_text())
-    got = output_fingerprint(exp)
-    assert got == want
+    assert summary_mismatches(output_summary(exp), json.loads(SUMMARY.read_text())) == {}

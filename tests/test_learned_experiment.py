@@ -11,8 +11,10 @@ import pandas as pd
 import pytest
 
 pytest.importorskip("torch", reason="the learned extras are installed in CI (.ci/run)")
+from placecam.learned import base  # noqa: E402
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not base.available("xfeat"), reason="placecam[xfeat] missing")]
 
 
 @pytest.fixture(scope="module")

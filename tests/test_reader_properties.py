@@ -17,7 +17,7 @@ import pandas as pd
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from placecam.data.frames import read_frames
+from placecam.data.frames import FRAME_COLUMNS, read_frames
 from placecam.data.kapture_io import read_traverse
 from placecam.data.results import read_results
 from placecam.errors import PlacecamError
@@ -318,11 +318,11 @@ def frames_case(draw):
 def frames_valid(df: pd.DataFrame) -> bool:
     if len(df) == 0 or df["timestamp"].duplicated().any():
         return False
-    for group in (["x", "y", "z"], ["prior_x", "prior_y", "prior_z"]):
-        v = df[group].to_numpy(float)
-        if np.isinf(v).any():
-            return False
-        nan = np.isnan(v)
+    if np.isinf(df[FRAME_COLUMNS[1:]].to_numpy(float)).any():
+        return False
+    # a position is all three or none; a prior is x, y or none (its height may be missing)
+    for group in (["x", "y", "z"], ["prior_x", "prior_y"]):
+        nan = np.isnan(df[group].to_numpy(float))
         if (nan.any(axis=1) & ~nan.all(axis=1)).any():
             return False
     return True

@@ -332,10 +332,13 @@ def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, 
              time_tolerance_us: int = 0) -> EvaluateResult:
     """Query results + selection -> evaluation tables in ``out`` (``policies`` overrides
     ``conf.policies``; every other option, seeds included, is the caller's ``conf``).
-    ``time_tolerance_us``: as :func:`select`, the localization's grouping of the images."""
+    ``time_tolerance_us``: as :func:`select`, the localization's grouping of the images.
+    ``retrieval.csv``: the recall@k of the prior table beside ``results`` (checked against
+    them); without one, a ``retrieval.csv`` of an earlier run in ``out`` is removed."""
     from .data.frames import read_frames
     from .data.results import read_results
     from .evaluate import evaluate as run_evaluation
+    from .localization.priors import retrieval_recall_table, save_retrieval_recall
     from .selection.table import load_selection
 
     conf = conf or EvalConfig()
@@ -345,10 +348,9 @@ def evaluate(*, results: str | Path, frames: str | Path, selection: str | Path, 
     res = read_results(results, require_errors=True, cameras=sel.cameras)
     ev = run_evaluation(res, read_frames(frames, time_tolerance_us), sel, conf,
                         source=str(results), frames_source=str(frames))
+    recall = retrieval_recall_table(Path(results), res)  # a stale one fails before writing
     paths = ev.save(out)
-    from .localization.priors import write_retrieval_recall
-
-    rec = write_retrieval_recall(Path(results), Path(out))
+    rec = save_retrieval_recall(recall, Path(out))
     if rec is not None:
         paths["retrieval"] = rec
     return EvaluateResult(paths, ev)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import tomllib
 import warnings
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
@@ -16,6 +17,9 @@ from .selection.table import SelectionConfig
 from .utils.validate import boolean, one_of, positive
 
 QUERY_TRAVERSES = ("query", "query_timegap")
+# [data] keys that only one source reads: a key of the other source is refused, never ignored
+KAPTURE_KEYS = ("mapping", "training", "query", "query_timegap", "logs")
+SYNTH_KEYS = ("scenario", "seed", "length_m", "size", "traverses", "gnss_sigma_m")
 
 
 @dataclass
@@ -46,6 +50,24 @@ class DataConfig:
             if not isinstance(self.size, (list, tuple)) or len(self.size) != 2:
                 raise InputError(f"must be [width, height], got {self.size!r}", "data.size")
             self.size = [positive(v, "data.size", integer=True) for v in self.size]
+        self._check_source_keys()
+
+    def _check_source_keys(self) -> None:
+        """A key of the other source is an error naming it: a kapture path with the synthetic
+        world (which would be generated instead), a world option with kapture datasets."""
+        defaults = {f.name: f.default for f in fields(self)}
+        if self.source == "synth":
+            given = [k for k in KAPTURE_KEYS if getattr(self, k) is not None]
+            if given:
+                raise InputError("a kapture path, read only with source = 'kapture'; with "
+                                 "source = 'synth' (the default) the synthetic world would be "
+                                 "generated instead", f"data.{given[0]}")
+            return
+        given = [k for k in SYNTH_KEYS if getattr(self, k) != defaults[k]]
+        if given:
+            raise InputError("an option of the synthetic world, read only with source = "
+                             "'synth'; with source = 'kapture' it would be ignored",
+                             f"data.{given[0]}")
 
 
 @dataclass
@@ -130,6 +152,9 @@ def ablation_setting(v) -> bool | AblationConfig:
 @dataclass
 class ExperimentConfig:
     name: str = "placecam experiment"
+    # the base seed: read from a configuration (config_from_dict), the default of each seed of
+    # SEED_KEYS the configuration does not set itself; ExperimentConfig(seed=...) in Python
+    # sets no other seed (it is recorded in run.json only)
     seed: int = 0
     workers: int = 2
     executor: str = "local"  # "local" (a process pool of ``workers``) or "dask"
@@ -218,6 +243,46 @@ def _renamed(d: dict, source: str) -> dict:
     return d
 
 
+# The seeds the top-level ``seed`` is the default of (a seed set on its own wins): data.seed
+# with source = 'synth' only, ablation.calibration.seed where that study is configured.
+SEED_KEYS = ("data.seed", "selection.cost.seed", "evaluate.seed", "ablation.calibration.seed",
+             "mapping.seed", "localize.pnp.seed", "localize.gpnp.seed", "localize.retrieval.seed")
+
+
+def _subtable(d: dict, names: list[str], create: bool) -> dict | None:
+    """The table ``d[names[0]][names[1]]...``, created where absent with ``create``; None where
+    a value on the way is not a table (the configuration's check names it) or is absent."""
+    for n in names:
+        if n not in d and create:
+            d[n] = {}
+        d = d.get(n)
+        if not isinstance(d, dict):
+            return None
+    return d
+
+
+def _with_base_seed(d: dict) -> dict:
+    """``d`` with its top-level ``seed`` (when given) set as each seed of :data:`SEED_KEYS`
+    that it does not set itself; without ``seed`` or with 0, ``d`` as it is (every seed its
+    default, 0)."""
+    if "seed" not in d:
+        return d
+    seed = positive(d["seed"], "seed", integer=True, allow_zero=True)
+    if seed == 0:  # every seed's default: nothing to set (and run.json's record reads back)
+        return d
+    d = copy.deepcopy(d)
+    data = d.get("data")
+    for key in SEED_KEYS:
+        *names, leaf = key.split(".")
+        if key == "data.seed" and isinstance(data, dict) and data.get("source",
+                                                                      "synth") != "synth":
+            continue
+        table = _subtable(d, names, create=names[0] != "ablation")
+        if table is not None:
+            table.setdefault(leaf, seed)
+    return d
+
+
 def _check_stage_options(conf: ExperimentConfig) -> None:
     """The free-form stage tables, merged over their defaults now: a typo fails before work."""
     from . import features, localize, mapping
@@ -244,7 +309,7 @@ def config_from_dict(d: dict, source: str = "<config>") -> ExperimentConfig:
     """An :class:`ExperimentConfig` from a parsed TOML table, checked in full."""
     d = _renamed(d, source)
     try:
-        conf = _build(ExperimentConfig, d, "")
+        conf = _build(ExperimentConfig, _with_base_seed(d), "")
     except InputError as exc:
         raise InputError(str(exc), source) from exc
     except TypeError as exc:

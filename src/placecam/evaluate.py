@@ -187,6 +187,17 @@ def _on_route(selection: Selection, s: np.ndarray, d: np.ndarray, slice_id: np.n
     return on_route
 
 
+def _warn_unplaced(ctx: QueryContext, on_route: np.ndarray, selection: Selection,
+                   source: str) -> None:
+    """A warning with the share of on-route query frames whose prior gives no place."""
+    k, n = int((ctx.place_idx[on_route] < 0).sum()), int(on_route.sum())
+    if k:
+        log.warning("%s: %d of %d query frames (%.1f %%) have no place (prior missing or more "
+                    "than max_offroute_m = %g m from the route): the per-place policies give "
+                    "them the route-wide static camera", source, k, n, 100.0 * k / n,
+                    selection.config.places.max_offroute_m)
+
+
 def _per_frame_table(ctx: QueryContext, choices: dict, conf: EvalConfig, slice_id, on_route,
                      s, seg: pd.DataFrame) -> pd.DataFrame:
     """One row per policy and frame: the camera it uses, its errors and recall flags."""
@@ -273,6 +284,7 @@ def evaluate(
     on_route = _on_route(selection, s, d, slice_id, frames_source or source)
     pconf = conf.policy_config()
     ctx = build_context(results, frames, selection, pconf, source)
+    _warn_unplaced(ctx, on_route, selection, frames_source or source)
     names = conf.policies or default_policies(ctx)
     notes = not_applicable(ctx, names)
     choices = run_policies(ctx, names)
@@ -369,9 +381,25 @@ def _fmt(v: float, na: bool = False) -> str:
     return "-" if not np.isfinite(v) else f"{v:.1f}"
 
 
+def unplaced_note(per_frame: pd.DataFrame, max_offroute_m: float | None = None) -> str | None:
+    """The on-route query frames that have no place (their coarse prior missing, or farther
+    than ``max_offroute_m`` from the route in x, y), in words; None when every frame has one.
+    The per-place policies give such a frame the route-wide static camera."""
+    pf = per_frame[per_frame["on_route"]].drop_duplicates("timestamp")
+    k, n = int((pf["place_id"] < 0).sum()), len(pf)
+    if not k:
+        return None
+    far = "" if max_offroute_m is None else f" (max_offroute_m = {max_offroute_m:g})"
+    return (f"Frames without a place: {k} of {n} ({100.0 * k / n:.1f} %), their prior missing or "
+            f"off the route{far}: the per-place policies give them the route-wide static "
+            "camera.")
+
+
 def _notes_lines(ev: Evaluation) -> list[str]:
-    """The coarse prior that served, and why each not-applicable policy is not scored."""
+    """The coarse prior that served, the frames without a place, and why each not-applicable
+    policy is not scored."""
     lines = [f"Coarse prior: {prior_text(ev.priors)}."]
+    lines += [x for x in (unplaced_note(ev.per_frame),) if x]
     lines += [f"n/a: {POLICY_NAMES.get(p, p)}: {why}." for p, why in ev.notes.items()]
     return lines
 
@@ -499,6 +527,27 @@ def evaluate_arm_selections(results: pd.DataFrame, frames: pd.DataFrame, selecti
 def recall_column(t: float, r: float) -> str:
     """The name of a recall column at tolerance (t m, r deg): ``recall_0.25_2``."""
     return f"recall_{t:g}_{r:g}"
+
+
+def recall_and_failures(flags: np.ndarray, slice_id: np.ndarray, conf) -> dict:
+    """The scores of one choice per frame, from its [N x T] recall flags (:func:`recall_flags`)
+    and each frame's slice: per tolerance j, recall (%) over the frames
+    (``recall_<t>_<r>``), the slices whose recall is below ``conf.failure_recall[j]``
+    (``failed_slices_j``) and their share of the slices with frames
+    (``failed_slices_percent_j``); and ``total_slices``. The rule of the failure table, for
+    the replay and the studies that score many choices."""
+    flags = np.asarray(flags, dtype=bool).reshape(len(slice_id), len(conf.thresholds))
+    _, inv = np.unique(np.asarray(slice_id), return_inverse=True)
+    n = int(inv.max()) + 1 if len(inv) else 0
+    count = np.bincount(inv, minlength=n)
+    rec, failed, share = {}, {}, {}
+    for j, (t, r) in enumerate(conf.thresholds):
+        rec[recall_column(t, r)] = 100.0 * float(flags[:, j].mean()) if len(flags) else np.nan
+        fail = np.bincount(inv, weights=flags[:, j], minlength=n) / np.maximum(count, 1) \
+            < conf.failure_recall[j]
+        failed[f"failed_slices_{j}"] = int(fail.sum())
+        share[f"failed_slices_percent_{j}"] = 100.0 * float(fail.sum()) / max(n, 1)
+    return {**rec, **failed, **share, "total_slices": n}
 
 
 def operating_points(ev: Evaluation, kind: str, lam: dict[str, float] | None = None) -> pd.DataFrame:

@@ -319,11 +319,13 @@ def _select_and_evaluate_stages(x: _Experiment) -> None:
 
 
 def _save_evaluation(x: _Experiment, t: str) -> None:
-    """The evaluation tables of traverse ``t`` and the recall@k of its coarse prior."""
-    from .localization.priors import write_retrieval_recall
+    """The evaluation tables of traverse ``t`` and the recall@k of its coarse prior (no
+    ``retrieval.csv`` without a prior table: an earlier one is removed)."""
+    from .localization.priors import retrieval_recall_table, save_retrieval_recall
 
+    recall = retrieval_recall_table(x.results[t])  # a stale prior table fails before writing
     x.evaluation(t).save(x.exp / "eval" / t)
-    write_retrieval_recall(x.results[t], x.exp / "eval" / t)
+    save_retrieval_recall(recall, x.exp / "eval" / t)
 
 
 def _ablation_stage(x: _Experiment) -> Path:
@@ -392,7 +394,7 @@ def _calibration_level_stages(x: _Experiment, level, study, loc_conf: dict) -> s
                         progress=False, write_kapture=False))
     x.run.stage(f"{pre}_evaluate", {"selection": conf.selection, "evaluate": conf.evaluate},
                 [f"{pre}_localize_training", f"{pre}_localize_query"], [d / "study.csv"],
-                lambda: _evaluate_level(x, d, data, level))
+                lambda: _evaluate_level(x, d, data, level), inputs={"logs": x.logs})
     return f"{pre}_evaluate"
 
 

@@ -135,7 +135,7 @@ def resolve_conf(conf: dict | None, where: str = "features") -> dict:
     if c["extractor"] != "sift":
         from .learned.base import require
 
-        require(f"the {c['extractor']} extractor", f"{where}.extractor")
+        require(c["extractor"], "extractor", f"{where}.extractor")
     return c
 
 

@@ -148,16 +148,47 @@ def _deploy_cameras(selection: Path, query: Traverse, priors: np.ndarray) -> lis
     return chosen
 
 
-def _query_feature_names(path: Path | None) -> tuple[Path | None, set[str]]:
+def _query_feature_names(path: Path | None) -> tuple[Path | None, dict[str, str | None]]:
+    """The query features file (None: extract on the fly) and its images -> the image file's
+    identity they were extracted from (``source``; None in files without one)."""
     if path is None:
-        return None, set()
+        return None, {}
     if not path.exists():
         log.info("%s not found: query features are extracted on the fly", path)
-        return None, set()
+        return None, {}
     import h5py
 
     with h5py.File(path, "r") as f:
-        return path, set(features_mod.list_images(f))
+        return path, {n: (str(f[n].attrs["source"]) if "source" in f[n].attrs else None)
+                      for n in features_mod.list_images(f)}
+
+
+def _check_query_sources(path: Path | None, sources: dict[str, str | None], query: Traverse,
+                         cams: list[str]) -> None:
+    """Every query image the features file holds was extracted from that very image file (its
+    size and modification time, :func:`placecam.features.image_source`; one stat per image):
+    another traverse's features file with the same image names (synthetic traverses share
+    ``FL/004512.jpg``) is refused, never localized. An image without a stored source (older
+    files, imported features) or without an image file to compare is not checked."""
+    if path is None:
+        return
+    bad = []
+    for fr in query.frames:
+        for cam, name in sorted(fr.images.items()):
+            stored = sources.get(name)
+            if cam not in cams or stored is None:
+                continue
+            img = query.image_path(fr, cam)
+            now = features_mod.image_source(img)
+            if now != stored and now != "missing" and not now.startswith("unreadable"):
+                bad.append((name, img, stored, now))
+    if bad:
+        name, img, stored, now = bad[0]
+        more = f" (and {len(bad) - 1} more query images)" if len(bad) > 1 else ""
+        raise InputError(
+            f"its features were extracted from another file: stored source {stored} "
+            f"(size:mtime_ns), but the query image {img} is {now}{more}; give the query's own "
+            f"features (placecam features -t {query.root} -o <file>)", path, name)
 
 
 def _jobs(query: Traverse, cams: list[str], chosen, prior: priors.Prior, gpnp: bool,
@@ -263,7 +294,9 @@ def plan(*, maps_dir: Path, mapping_dir: Path | None, query_dir: Path,
     # Which camera each map image belongs to (joint maps hold several cameras).
     names = NameCamera({n: c for fr in (mapping.frames if mapping else [])
                         for c, n in fr.images.items()})
-    qf, qnames = _query_feature_names(query_features)
+    qf, sources = _query_feature_names(query_features)
+    _check_query_sources(qf, sources, query, cams)
+    qnames = set(sources)
     mimages = map_images(maps_dir, cams, names.get)  # every query camera served, or an error
     prior = _frame_priors(query, mimages, conf, mapping_dir, mapping_features, qf, qnames, out)
     chosen = (_deploy_cameras(selection, query, prior.positions) if selection is not None

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from ..utils.validate import positive
 from .options import deprecated, flag_names, hidden, names, out_dir
+
+if TYPE_CHECKING:
+    from ..selection.places import PlaceConfig
 
 # Configuration keys -> this module's flags (for error messages).
 SELECT_FLAGS = {
@@ -105,13 +109,15 @@ def select_cmd(
 
 
 def _place_conf(place_mode: str, place_length: float, place_stride: float, slice_m: float,
-                max_offroute_m: float):
+                max_offroute_m: float) -> PlaceConfig:
+    """The places of ``--place-mode``: in frames mode, ``--place-length`` and
+    ``--place-stride`` are frame counts, whole numbers (40.9 is refused, never cut to 40)."""
     from ..selection.places import PlaceConfig
 
     frames_mode = place_mode == "frames"
     return PlaceConfig(length_m=place_length, stride_m=place_stride, mode=place_mode,
-                       length_frames=int(place_length) if frames_mode else 40,
-                       stride_frames=int(place_stride) if frames_mode else 10,
+                       length_frames=place_length if frames_mode else 40,
+                       stride_frames=place_stride if frames_mode else 10,
                        slice_m=slice_m, max_offroute_m=max_offroute_m)
 
 

@@ -24,14 +24,18 @@ FRAME_COLUMNS = ["timestamp", "x", "y", "z", "prior_x", "prior_y", "prior_z"]
 def bridge_prior_gaps(timestamps: np.ndarray, prior: np.ndarray) -> np.ndarray:
     """Fill frames without a fix [N x 3] by linear interpolation in time between the
     neighbouring fixes (as a vehicle's odometry or INS bridges a GNSS outage); before the first
-    and after the last fix the nearest fix is held. With no fix at all, returns NaN."""
+    and after the last fix the nearest fix is held. A fix is its x, y: a missing height is
+    filled from the heights of the other fixes (left NaN when none has one). With no fix at
+    all, returns NaN."""
     prior = np.array(prior, dtype=np.float64, copy=True)
-    ok = np.isfinite(prior).all(axis=1)
-    if ok.all() or not ok.any():
+    ok = np.isfinite(prior[:, :2]).all(axis=1)
+    if not ok.any():
         return prior
     t = np.asarray(timestamps, dtype=np.float64)
     for k in range(3):
-        prior[~ok, k] = np.interp(t[~ok], t[ok], prior[ok, k])
+        have = ok & np.isfinite(prior[:, k])
+        if have.any() and not have.all():
+            prior[~have, k] = np.interp(t[~have], t[have], prior[have, k])
     return prior
 
 
@@ -62,7 +66,8 @@ def read_frames(path: str | Path, time_tolerance_us: int = 0) -> pd.DataFrame:
     """Frames table from a kapture dataset folder or a table file (timestamp, x, y, z, prior_*).
 
     A kapture folder's images within ``time_tolerance_us`` are one frame, as localization
-    grouped them (see :func:`frames_from_traverse`); a table file has its frames already.
+    grouped them (see :func:`frames_from_traverse`); a table file has its frames already, so a
+    non-zero ``time_tolerance_us`` with one is an error (it would be ignored).
     A table file is checked: at least one row, integer timestamps without duplicates, numbers
     (NaN, or an empty cell, where a position is unknown), never an infinite value, and each of
     the position and the prior given in full (x, y, z) or not at all.
@@ -72,6 +77,11 @@ def read_frames(path: str | Path, time_tolerance_us: int = 0) -> pd.DataFrame:
         from .kapture_io import read_traverse
 
         return frames_from_traverse(read_traverse(path), time_tolerance_us=time_tolerance_us)
+    if time_tolerance_us:
+        raise InputError(
+            f"is {time_tolerance_us}, but the frames {path} are a table, whose rows are frames "
+            "already: only a kapture folder's images are grouped by time (give 0, or the "
+            "query's kapture folder as the frames)", "time_tolerance_us")
     df = read_table(path)
     if "timestamp" not in df.columns:
         raise InputError("missing column 'timestamp' (need timestamp, x, y, z[, prior_x, prior_y, prior_z])", path)
@@ -90,14 +100,16 @@ def read_frames(path: str | Path, time_tolerance_us: int = 0) -> pd.DataFrame:
             i = int(np.flatnonzero(inf)[0])
             raise InputError(f"{c} is {show(df[c].iloc[i])}: a position is a finite number, or NaN "
                              "where it is unknown", path, f"row {i}")
-    for cols, what in ((FRAME_COLUMNS[1:4], "the position"), (FRAME_COLUMNS[4:], "the prior")):
+    # a prior without a height (prior_z NaN) is a fix: places and retrieval use x, y
+    for cols, what, give in ((FRAME_COLUMNS[1:4], "the position", "all three or none"),
+                             (FRAME_COLUMNS[4:6], "the prior", "both or neither")):
         nan = df[cols].isna().to_numpy()
         part = nan.any(axis=1) & ~nan.all(axis=1)
         if part.any():
             i = int(np.flatnonzero(part)[0])
             raise InputError(f"{what} is partly missing ({', '.join(cols)} = "
-                             f"{', '.join(repr(float(v)) for v in df[cols].iloc[i])}): give all "
-                             "three or none", path, f"row {i}")
+                             f"{', '.join(repr(float(v)) for v in df[cols].iloc[i])}): give "
+                             f"{give}", path, f"row {i}")
     df["timestamp"] = integer_column(df, "timestamp", path)
     dup = df.duplicated("timestamp")
     if dup.any():

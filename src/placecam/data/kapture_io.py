@@ -10,6 +10,13 @@ readers keep the last of two lines with one key, drop the records of an unknown 
 accept NaN or zero quaternions without a word, so each of those is an error here naming the
 file and the line. A camera with images but no pose in a frame with ground truth is an error
 too (its rows would carry no error).
+
+Datasets as other tools write them (docs/localization.md, "Reading kapture datasets"): the rig
+is the one trajectories.txt names, composed down to the cameras through nested rigs; poses and
+GNSS fixes on a clock of their own are interpolated to the camera record timestamps (never
+extrapolated, never across more than :data:`MAX_POSE_GAP_US` / :data:`MAX_GNSS_GAP_US`); GNSS
+in longitude/latitude, two GNSS sensors, camera ids that are no folder name or a results
+name, and a byte-order mark are errors.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import functools
 import logging
 import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,10 +34,29 @@ import numpy as np
 from ..errors import InputError
 from ..utils.geometry import Pose
 from .dataset import CAMERA_MODEL_NUM_PARAMS, Camera, Frame, Traverse
+from .results import GPNP_VARIANTS, SUBSET_PREFIX, is_multi_camera
+from .time_groups import interpolate_pose
 
 log = logging.getLogger(__name__)
 
 GNSS_SENSOR_ID = "gnss"
+
+# Records on a clock of their own (an INS's poses, a GNSS receiver's fixes: timestamps that are
+# not camera record timestamps) are interpolated to each camera record timestamp between the
+# two neighbouring samples, only when those are at most this far apart (kapture timestamps,
+# microseconds) and never beyond the first or last sample. 0.2 s of a car at 20 m/s is 4 m,
+# over which slerp and lerp of a smooth drive are within millimetres; 2 s bridges one missed
+# fix of a 1 Hz receiver. A device whose every record is at a camera record timestamp is on
+# the cameras' clock: a frame without its record has none (a GNSS dropout stays a dropout).
+MAX_POSE_GAP_US = 200_000
+MAX_GNSS_GAP_US = 2_000_000
+
+# Geographic coordinate systems (x, y = longitude, latitude in degrees) that a GNSS sensor of
+# sensors.txt may declare: WGS 84 (2D, 3D) and the national datums kapture's converters meet.
+GEOGRAPHIC_EPSG = frozenset({4326, 4979, 4258, 4937, 4269, 4267, 6318, 4617, 4283, 7844, 4612,
+                             6668, 4490, 4167, 4619, 4674, 4230, 4314, 4277, 4171, 4965})
+GEOGRAPHIC_NAMES = frozenset({"WGS84", "WGS1984", "CRS84", "OGCCRS84", "LATLON", "LONLAT",
+                              "LATLONALT", "LONLATALT", "LLA", "LLH", "GEOGRAPHIC", "GEODETIC"})
 
 
 def _pose_from_kapture(p) -> Pose:
@@ -60,6 +87,10 @@ def _rows(path: Path, fields: tuple[str, ...], exact: bool = True) -> list[tuple
             lines = f.readlines()
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"could not read the file: {exc}", path) from exc
+    if lines and lines[0].startswith("\ufeff"):
+        raise InputError("the file starts with a UTF-8 byte-order mark, which kapture's reader "
+                         "takes for part of the first field: save it as UTF-8 without one",
+                         path, "line 1")
     out = []
     for n, line in enumerate(lines, 1):
         line = line.rstrip("\n\r")
@@ -136,6 +167,19 @@ def kapture_camera_models() -> tuple[str, ...]:
     return tuple(m for m in CAMERA_MODEL_NUM_PARAMS if m in kapture.CameraType.__members__)
 
 
+def _check_camera_id(sid: str, path: Path, rec: str) -> None:
+    """A camera id names its folders of maps and results, and its rows of the results table:
+    one path component, and no name of a multi-camera row (gpnp, its variants and subsets)."""
+    if not sid or sid in (".", "..") or "/" in sid or "\\" in sid:
+        raise InputError(f"camera id {sid!r} is not a folder name (it names the camera's folders "
+                         "of maps and results): use an id without '/' or '\\', not '.' or '..'",
+                         path, rec)
+    if is_multi_camera(sid):
+        names = ", ".join([*GPNP_VARIANTS.values(), f"{SUBSET_PREFIX}<cameras>"])
+        raise InputError(f"camera id {sid!r} is reserved: the results table names the "
+                         f"multi-camera estimates so ({names}); rename the camera", path, rec)
+
+
 def _check_sensors(path: Path) -> _Checked:
     lines: dict[str, str] = {}
     types: dict[str, str] = {}
@@ -143,8 +187,13 @@ def _check_sensors(path: Path) -> _Checked:
         sid, typ = row[0], row[2]
         _no_duplicate(lines, sid, rec, f"sensor id {sid!r}", path)
         types[sid] = typ
+        if typ == "gnss" and len(row) < 4:
+            raise InputError(f"GNSS sensor {sid!r}: no coordinate system after the sensor type "
+                             "(kapture reads it as the first parameter: the trajectories' "
+                             "metric frame, e.g. local_enu)", path, rec)
         if typ != "camera":
             continue
+        _check_camera_id(sid, path, rec)
         if len(row) < 6:
             raise InputError(f"camera {sid!r}: expected the model, width, height and parameters "
                              f"after the sensor type, got {len(row) - 3} fields", path, rec)
@@ -249,30 +298,18 @@ def read_traverse(path: str | Path, name: str | None = None) -> Traverse:
     """Load a kapture dataset folder into a :class:`Traverse`.
 
     Frames are the timestamps of records_camera; ground truth comes from trajectories.txt
-    (rig or per-camera poses), the prior from records_gnss.txt when present. The text files are
+    (the poses of the rig it names, composed with the rig down to the cameras, or per-camera
+    poses), the prior from records_gnss.txt when present; poses and fixes on a clock of their
+    own are interpolated to the frames (see :data:`MAX_POSE_GAP_US`). The text files are
     checked first (:func:`check_kapture_text`); a camera with images but no pose in a frame
     with ground truth is an error (it would have no ground truth).
     """
-    import kapture
-    from kapture.io.csv import kapture_from_dir
-
     path = Path(path)
     sensors_file = path / "sensors" / "sensors.txt"
     if not sensors_file.exists():
         raise InputError("not a kapture dataset (sensors/sensors.txt is missing)", path)
     chk = check_kapture_text(path)
-    try:  # only what placecam uses: a foreign dataset's lidar or wifi records are not read
-        kd = kapture_from_dir(
-            str(path),
-            skip_list=[kapture.Keypoints, kapture.Descriptors, kapture.GlobalFeatures,
-                       kapture.Matches, kapture.Points3d, kapture.Observations,
-                       kapture.RecordsDepth, kapture.RecordsLidar, kapture.RecordsWifi,
-                       kapture.RecordsBluetooth, kapture.RecordsAccelerometer,
-                       kapture.RecordsGyroscope, kapture.RecordsMagnetic],
-        )
-    except Exception as exc:  # kapture raises bare asserts / ValueErrors on malformed files
-        reason = str(exc) or type(exc).__name__
-        raise InputError(f"kapture could not read the dataset: {reason}", path) from exc
+    kd = _kapture_data(path)
     if kd.records_camera is None or len(kd.records_camera) == 0:
         raise InputError("the dataset has no camera records (records_camera.txt)", path)
 
@@ -286,16 +323,13 @@ def read_traverse(path: str | Path, name: str | None = None) -> Traverse:
         except ValueError as exc:
             raise InputError(str(exc), sensors_file, chk.sensor_line.get(sid, sid)) from exc
 
-    cam_from_rig: dict[str, Pose] = {}
-    rig_id = None
-    if kd.rigs:
-        if len(kd.rigs) > 1:
-            log.warning("%s: %d rigs found, using the first", path, len(kd.rigs))
-        rig_id = sorted(kd.rigs.keys())[0]
-        cam_from_rig = {cid: _pose_from_kapture(p) for cid, p in kd.rigs[rig_id].items()
-                        if cid in cameras}
-
-    frames = _frames(kd, cameras, cam_from_rig, rig_id)
+    in_use = {cid for recs in kd.records_camera.values() for cid in recs if cid in cameras}
+    rig_id, cam_from_rig = _rig(kd, cameras, in_use, path)
+    times = np.array(sorted(kd.records_camera.keys()), dtype=np.int64)
+    devices = set(cameras) | ({rig_id} - {None})
+    poses = _poses_at(kd.trajectories or {}, devices, times, path)
+    gnss = _gnss_at(kd, chk, times, path)
+    frames = _frames(kd, cameras, cam_from_rig, rig_id, poses, gnss)
     _check_ground_truth(frames, cam_from_rig, rig_id, path)
     return Traverse(
         name=name or path.name,
@@ -307,33 +341,233 @@ def read_traverse(path: str | Path, name: str | None = None) -> Traverse:
     )
 
 
-def _frames(kd, cameras: dict[str, Camera], cam_from_rig: dict[str, Pose],
-            rig_id: str | None) -> list[Frame]:
+def _kapture_data(path: Path):
+    """The dataset through kapture's reader, only what placecam uses (a foreign dataset's
+    lidar or wifi records are not read); kapture's own failures are an error naming it."""
+    import kapture
+    from kapture.io.csv import kapture_from_dir
+
+    try:
+        return kapture_from_dir(
+            str(path),
+            skip_list=[kapture.Keypoints, kapture.Descriptors, kapture.GlobalFeatures,
+                       kapture.Matches, kapture.Points3d, kapture.Observations,
+                       kapture.RecordsDepth, kapture.RecordsLidar, kapture.RecordsWifi,
+                       kapture.RecordsBluetooth, kapture.RecordsAccelerometer,
+                       kapture.RecordsGyroscope, kapture.RecordsMagnetic],
+        )
+    except Exception as exc:  # kapture raises bare asserts / ValueErrors on malformed files
+        reason = str(exc) or type(exc).__name__
+        raise InputError(f"kapture could not read the dataset: {reason}", path) from exc
+
+
+# --------------------------------------------------------------------------------------------
+# The rig: the one trajectories.txt names (else the top-level rig of rigs.txt with the most
+# cameras in use), composed down to the cameras through nested rigs, as kapture-localization's
+# get_top_level_rig_ids reads a car -> camera rig -> cameras tree.
+
+
+def _rig_members(rigs, rig_id: str, cameras: dict[str, Camera], path: Path) -> dict[str, Pose]:
+    """``cam_from_rig`` of every camera that rig ``rig_id`` holds, directly (its rigs.txt pose
+    as it is) or through inner rigs (``cam_from_inner * inner_from_rig``)."""
+    out: dict[str, Pose] = {}
+    todo: list[tuple[str, Pose | None, tuple[str, ...]]] = [(rig_id, None, (rig_id,))]
+    while todo:
+        rid, x_from_top, chain = todo.pop()
+        for sid, p in rigs[rid].items():
+            pose = _pose_from_kapture(p) if x_from_top is None else _pose_from_kapture(p) * x_from_top
+            if sid in rigs:
+                if sid in chain:
+                    raise InputError(f"rig {sid!r} holds itself ({' -> '.join((*chain, sid))})",
+                                     path / "sensors" / "rigs.txt")
+                todo.append((sid, pose, (*chain, sid)))
+            elif sid in cameras:
+                if sid in out:
+                    raise InputError(f"rig {rig_id!r} holds camera {sid!r} twice (through "
+                                     "nested rigs): keep one entry", path / "sensors" / "rigs.txt")
+                out[sid] = pose
+    return out
+
+
+def _rig(kd, cameras: dict[str, Camera], in_use: set[str],
+         path: Path) -> tuple[str | None, dict[str, Pose]]:
+    """The rig of the traverse and ``cam_from_rig`` of its cameras (see above); an error when
+    trajectories.txt holds the poses of several rigs of the cameras in use. A posed rig without
+    them is still the rig, so that its frames' cameras are an error naming rigs.txt."""
+    if not kd.rigs:
+        return None, {}
+    members = {rid: _rig_members(kd.rigs, rid, cameras, path) for rid in kd.rigs}
+    used = {rid: set(m) & in_use for rid, m in members.items()}
+    named = {dev for poses in (kd.trajectories or {}).values() for dev in poses} & set(kd.rigs)
+    posed = sorted(rid for rid in named if used[rid]) or sorted(named)[:1]
+    if len(posed) > 1:
+        cams = _known(set().union(*(used[r] for r in posed)))
+        raise InputError(f"poses of {len(posed)} rigs ({', '.join(map(repr, posed))}) for the "
+                         f"cameras in use ({cams}): placecam reads one rig's trajectory; keep "
+                         "the poses of one rig", path / "sensors" / "trajectories.txt")
+    if posed:
+        rig_id = posed[0]
+    else:
+        inner = {sid for rig in kd.rigs.values() for sid in rig if sid in kd.rigs}
+        top = sorted((rid for rid in kd.rigs if rid not in inner and used[rid]),
+                     key=lambda r: (-len(used[r]), r))
+        if not top:
+            return None, {}
+        rig_id = top[0]
+        if len(top) > 1:
+            log.warning("%s: %d rigs hold cameras in use and trajectories.txt names none: using "
+                        "%r (cameras %s)", path, len(top), rig_id, _known(used[rig_id]))
+    return rig_id, members[rig_id]
+
+
+# --------------------------------------------------------------------------------------------
+# Poses and GNSS fixes at the camera record timestamps.
+
+
+def _brackets(times: np.ndarray, at: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray,
+                                                                          np.ndarray]:
+    """Where each time of ``at`` lies among the sorted sample ``times``: the indices of the
+    samples before and after it and the weight of the one after; a sample at that very time
+    gives ``lo == hi`` and weight 0. ``lo`` is -1 before the first or after the last sample and
+    between two samples more than ``max_gap`` apart (0: exact matches only)."""
+    n = len(times)
+    if n == 0:
+        return np.full(len(at), -1), np.full(len(at), -1), np.zeros(len(at))
+    k = np.searchsorted(times, at)
+    hi = np.minimum(k, n - 1)
+    exact = (k < n) & (times[hi] == at)
+    lo = np.where(exact, hi, k - 1)
+    gap = times[hi] - times[np.maximum(lo, 0)]
+    ok = exact | ((k > 0) & (k < n) & (gap <= max_gap))
+    w = np.where(exact | ~ok, 0.0, (at - times[np.maximum(lo, 0)]) / np.maximum(gap, 1))
+    return np.where(ok, lo, -1), hi, w
+
+
+def _own_clock(times: np.ndarray, record_times: np.ndarray) -> bool:
+    """Whether a device's samples run on a clock of their own: some are at no camera record
+    timestamp (``record_times`` sorted)."""
+    k = np.minimum(np.searchsorted(record_times, times), len(record_times) - 1)
+    return not bool((record_times[k] == times).all())
+
+
+def _poses_at(trajectories, devices: set[str], at: np.ndarray,
+              path: Path) -> dict[str, dict[int, Pose]]:
+    """Per device (the rig, the cameras), its pose at each camera record timestamp ``at``: the
+    trajectory's pose there, or, on a clock of its own, interpolated between the neighbouring
+    poses at most :data:`MAX_POSE_GAP_US` apart (rotation slerp, position lerp)."""
+    track: dict[str, dict[int, object]] = {}
+    for ts, poses in trajectories.items():
+        for dev, p in poses.items():
+            if dev in devices:
+                track.setdefault(dev, {})[int(ts)] = p
+    out: dict[str, dict[int, Pose]] = {}
+    for dev, samples in sorted(track.items()):
+        times = np.array(sorted(samples), dtype=np.int64)
+        if not _own_clock(times, at):  # every pose at a frame: read as it is
+            out[dev] = {t: _pose_from_kapture(p) for t, p in samples.items()}
+            continue
+        lo, hi, w = _brackets(times, at, MAX_POSE_GAP_US)
+        got: dict[int, Pose] = {}
+        for i in np.flatnonzero(lo >= 0).tolist():
+            a = _pose_from_kapture(samples[int(times[lo[i]])])
+            got[int(at[i])] = a if lo[i] == hi[i] else interpolate_pose(
+                a, _pose_from_kapture(samples[int(times[hi[i]])]), float(w[i]))
+        if not got:
+            log.warning("%s: %d poses of device %r on a clock of its own, none at a camera record "
+                        "timestamp or between two poses at most %g s apart around one: no "
+                        "ground truth from them", path / "sensors" / "trajectories.txt",
+                        len(times), dev, MAX_POSE_GAP_US / 1e6)
+        elif len(got) < len(at):
+            log.info("%s: device %r has no pose at %d of %d camera record timestamps (outside "
+                     "its poses, or between two more than %g s apart)",
+                     path / "sensors" / "trajectories.txt", dev, len(at) - len(got), len(at),
+                     MAX_POSE_GAP_US / 1e6)
+        out[dev] = got
+    return out
+
+
+def is_geographic_crs(code: str) -> bool:
+    """Whether a GNSS sensor's coordinate system (its sensors.txt parameter: ``EPSG:4326``,
+    ``urn:ogc:def:crs:EPSG::4979``, ``WGS84``, ...) is geographic (longitude, latitude in
+    degrees): an EPSG code of :data:`GEOGRAPHIC_EPSG` or a name of :data:`GEOGRAPHIC_NAMES`."""
+    m = re.search(r"EPSG(?::[\d.]*)?:(\d+)", code.upper())
+    if m:
+        return int(m.group(1)) in GEOGRAPHIC_EPSG
+    return re.sub(r"[\s:_\-./]", "", code.upper()) in GEOGRAPHIC_NAMES
+
+
+def _gnss_sensor(kd, chk: _Checked, path: Path) -> str | None:
+    """The GNSS sensor whose records are the prior (None without records); an error for the
+    records of several sensors and for a sensor in longitude/latitude."""
+    recorded = sorted({sid for recs in (kd.records_gnss or {}).values() for sid in recs})
+    if not recorded:
+        return None
+    if len(recorded) > 1:
+        raise InputError(f"records of {len(recorded)} GNSS sensors ({', '.join(recorded)}): "
+                         "placecam reads one prior per frame and would mix them; keep one "
+                         "sensor's records in records_gnss.txt",
+                         path / "sensors" / "records_gnss.txt")
+    sid = recorded[0]
+    params = kd.sensors[sid].sensor_params
+    crs = str(params[0]) if params else ""
+    if is_geographic_crs(crs):
+        raise InputError(
+            f"GNSS sensor {sid!r} declares {crs}, a geographic coordinate system: its records "
+            "are longitude and latitude in degrees, not metres of the trajectories' frame; "
+            "convert them to that metric frame first (placecam.importers.enu.geodetic_to_enu("
+            "lat, lon, h, lat0, lon0, h0) gives east, north, up in metres from an origin) and "
+            "declare that frame instead", path / "sensors" / "sensors.txt",
+            chk.sensor_line.get(sid, f"sensor {sid!r}"))
+    return sid
+
+
+def _gnss_at(kd, chk: _Checked, at: np.ndarray, path: Path) -> dict[int, np.ndarray]:
+    """The GNSS fix [x, y, z] at each camera record timestamp ``at`` that has one: the record
+    there, or, on the receiver's own clock, interpolated linearly between the neighbouring
+    fixes at most :data:`MAX_GNSS_GAP_US` apart. A fix needs x and y; z may be NaN."""
+    sid = _gnss_sensor(kd, chk, path)
+    if sid is None:
+        return {}
+    recs = {int(ts): r[sid] for ts, r in kd.records_gnss.items() if sid in r}
+    times = np.array(sorted(recs), dtype=np.int64)
+    xyz = np.array([[recs[t].x, recs[t].y, recs[t].z] for t in times.tolist()], dtype=np.float64)
+    lo, hi, w = _brackets(times, at, MAX_GNSS_GAP_US if _own_clock(times, at) else 0)
+    ok = lo >= 0
+    ok[ok] = np.isfinite(xyz[lo[ok], :2]).all(1) & np.isfinite(xyz[hi[ok], :2]).all(1)
+    exact = ok & (lo == hi)
+    val = (1.0 - w[ok, None]) * xyz[lo[ok]] + w[ok, None] * xyz[hi[ok]]
+    val[exact[ok]] = xyz[lo[exact]]  # a record at the frame's time, as it is
+    if not ok.any():
+        log.warning("%s: %d records of GNSS sensor %r, none at a camera record timestamp (or "
+                    "between two fixes at most %g s apart around one) with a fix: the traverse "
+                    "has no GNSS prior", path / "sensors" / "records_gnss.txt", len(times), sid,
+                    MAX_GNSS_GAP_US / 1e6)
+    return {int(t): v for t, v in zip(at[ok].tolist(), val)}
+
+
+def _frames(kd, cameras: dict[str, Camera], cam_from_rig: dict[str, Pose], rig_id: str | None,
+            poses: dict[str, dict[int, Pose]], gnss: dict[int, np.ndarray]) -> list[Frame]:
     """The frames of a kapture dataset: images, poses (rig poses composed with the rig, then
-    per-camera poses) and the GNSS prior (NaN is no fix)."""
-    trajectories = kd.trajectories or {}
-    gnss = kd.records_gnss or {}
+    per-camera poses; read or interpolated, ``poses``) and the GNSS prior (``gnss``)."""
+    rig = poses.get(rig_id, {}) if rig_id is not None else {}
+    cam_poses = {cid: p for cid, p in poses.items() if cid in cameras}
     frames: list[Frame] = []
     for ts in sorted(kd.records_camera.keys()):
         images = {cid: fn for cid, fn in kd.records_camera[ts].items() if cid in cameras}
         if not images:
             continue
-        fr = Frame(timestamp=int(ts), images=images)
-        if ts in trajectories:
-            poses = trajectories[ts]
-            if rig_id is not None and rig_id in poses:
-                fr.rig_from_world = _pose_from_kapture(poses[rig_id])
-                for cid in images:
-                    if cid in cam_from_rig:
-                        fr.cam_from_world[cid] = cam_from_rig[cid] * fr.rig_from_world
-            for cid, p in poses.items():
-                if cid in cameras:
-                    fr.cam_from_world[cid] = _pose_from_kapture(p)
+        ts = int(ts)
+        fr = Frame(timestamp=ts, images=images)
+        if ts in rig:
+            fr.rig_from_world = rig[ts]
+            for cid in images:
+                if cid in cam_from_rig:
+                    fr.cam_from_world[cid] = cam_from_rig[cid] * fr.rig_from_world
+        for cid, track in cam_poses.items():
+            if ts in track:
+                fr.cam_from_world[cid] = track[ts]
         if ts in gnss:
-            rec = next(iter(gnss[ts].values()))
-            xyz = np.array([rec.x, rec.y, rec.z], dtype=np.float64)
-            if np.isfinite(xyz).all():
-                fr.gnss = xyz
+            fr.gnss = gnss[ts]
         frames.append(fr)
     return frames
 

@@ -17,8 +17,10 @@ together the frames whose timestamps lie within ``tolerance_us`` of a group's fi
 - ``gnss``: the reference frame's fix.
 
 The rig trajectory is the dataset's rig poses at the timestamps of its camera records (as
-:func:`placecam.data.kapture_io.read_traverse` reads them); a time outside its first and last
-pose is not extrapolated. A tolerance of 0 returns the traverse as it is.
+:func:`placecam.data.kapture_io.read_traverse` reads them: the poses of trajectories.txt there,
+or, for a trajectory on a clock of its own, interpolated to them with :func:`interpolate_pose`);
+a time outside its first and last pose is not extrapolated. A tolerance of 0 returns the
+traverse as it is.
 """
 
 from __future__ import annotations

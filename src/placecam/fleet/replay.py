@@ -37,7 +37,7 @@ import pandas as pd
 from ..data.frames import sorted_with_ground_truth
 from ..data.results import FAILURE_RECALL, RECALL_THRESHOLDS
 from ..errors import InputError
-from ..evaluate import recall_column
+from ..evaluate import recall_and_failures, recall_flags
 from ..selection.arms import arm_compute, rig_cameras
 from ..selection.cost import CostConfig
 from ..selection.exploration import ExplorationConfig, explore, kernel_costs
@@ -303,20 +303,10 @@ def _score(p: _Prepared, arm: np.ndarray, extra: np.ndarray, lay: _Layout,
            conf: ReplayConfig) -> dict:
     """Recall, failed slices, cameras per frame and extra localizations of one choice."""
     rows = np.arange(len(arm))
-    t = np.nan_to_num(p.t_err[rows, arm], nan=np.inf)
-    r = np.nan_to_num(p.r_err[rows, arm], nan=np.inf)
     on = p.slice_id >= 0
-    rec, failed, share = {}, {}, {}
-    n_sl = len(lay.seg.slices)
-    count = np.bincount(p.slice_id[on], minlength=n_sl)
-    for j, (tt, rr) in enumerate(conf.thresholds):
-        hit = (t <= tt) & (r <= rr)
-        rec[recall_column(tt, rr)] = 100.0 * hit[on].mean() if on.any() else np.nan
-        per = np.bincount(p.slice_id[on], weights=hit[on], minlength=n_sl)
-        fail = (count > 0) & (per < conf.failure_recall[j] * count - 1e-9)
-        failed[f"failed_slices_{j}"] = int(fail.sum())
-        share[f"failed_slices_percent_{j}"] = 100.0 * fail.sum() / max(int((count > 0).sum()), 1)
-    out = {**rec, **failed, **share}
+    flags = recall_flags(p.t_err[rows, arm][on], p.r_err[rows, arm][on], conf.thresholds)
+    out = recall_and_failures(flags, p.slice_id[on], conf)
+    del out["total_slices"]
     base = lay.cameras_per_arm[arm].astype(np.float64)
     out["cameras_per_frame"] = float((base + extra).mean())
     out["extra_localizations_percent"] = 100.0 * float(extra.sum() / max(base.sum(), 1.0))

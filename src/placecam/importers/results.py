@@ -123,7 +123,7 @@ def read_hloc_poses(path: str | Path) -> dict[str, Pose]:
     that is not a name and seven numbers, a zero quaternion or a duplicate name is an error."""
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a BOM is not a name
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"could not read the poses file: {exc}", path) from exc
     poses: dict[str, Pose] = {}

@@ -101,8 +101,7 @@ def correspondences(feats: dict, cmap: CameraMap, prior_xy: np.ndarray, conf: di
     else:
         pm = matching.pair_matcher(conf, feats.get("extractor", "sift"), "localize.matcher")
         pq = pm.prepare(feats)
-        match = lambda k: pm.match(pq, matching.prepared_map_image(  # noqa: E731
-            pm, cmap.features_h5, cmap.names[k], conf["cache_size"]))
+        match = lambda k: pm.match(pq, cmap.prepared(pm, k))  # noqa: E731
     pairs_2d3d, xyz = [], []
     for k in top:
         m = match(int(k))

@@ -97,8 +97,9 @@ def _lru_get(cache: OrderedDict, key, size: int, load):
 
 class CameraMap:
     """The map images of one camera: names and centres in memory; per image, on demand, its
-    keypoints' 3D points (from ``index.h5``) and descriptors (from the features file), each
-    kept in an LRU cache of ``cache_size`` images (the region around the frames in flight).
+    keypoints' 3D points (from ``index.h5``) and descriptors (from the features file), or its
+    features prepared for a pair matcher, each kept in an LRU cache of ``cache_size`` images
+    (the region around the frames in flight).
 
     ``image[k]`` is map image k's row in the model's index, ``offsets`` that index's
     ``offsets`` (its keypoint rows are ``p3d_rows[offsets[image[k]]:offsets[image[k] + 1]]``).
@@ -116,6 +117,7 @@ class CameraMap:
         self.features_h5 = features_h5
         self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
         self._points: OrderedDict[int, ImagePoints] = OrderedDict()
+        self._prepared: OrderedDict[tuple, object] = OrderedDict()
         self._cache_size = cache_size
         self._h5 = None
         self._index = None
@@ -124,7 +126,7 @@ class CameraMap:
 
     def __getstate__(self) -> dict:  # pickled (a spawned worker): no files, no caches
         st = dict(self.__dict__, _h5=None, _index=None, _pid=None)
-        st.update(_cache=OrderedDict(), _points=OrderedDict())
+        st.update(_cache=OrderedDict(), _points=OrderedDict(), _prepared=OrderedDict())
         return st
 
     def close(self) -> None:
@@ -172,6 +174,26 @@ class CameraMap:
         if name not in h5 or "descriptors" not in h5[name]:
             raise StageError("no features for map image", self.features_h5, name)
         return matching.normalize_descriptors(h5[name]["descriptors"][()])
+
+    def prepared(self, pm: matching.PairMatcher, k: int):
+        """Map image k's features prepared for the pair matcher ``pm`` (mutual or learned
+        matching), from the features file when not cached (the same LRU size)."""
+        return _lru_get(self._prepared, (id(pm), self.names[k]), self._cache_size,
+                        lambda: self._prepare(pm, self.names[k]))
+
+    def _prepare(self, pm: matching.PairMatcher, name: str):
+        from ..features import read_features
+
+        h5 = self._file("_h5", self.features_h5)
+        if name not in h5:
+            raise StageError("no features for map image", self.features_h5, name)
+        feats = read_features(h5, name)
+        if feats["extractor"] != pm.extractor:
+            raise InputError(f"the map's features are {feats['extractor']} features but the "
+                             f"query's are {pm.extractor}: extract both with one extractor "
+                             "(localize.features.extractor for query images extracted on the "
+                             "fly)", self.features_h5, name)
+        return pm.prepare(feats)
 
 
 def map_names(maps_dir: Path) -> tuple[str, dict[str, str]]:

@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections import OrderedDict
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -218,7 +216,7 @@ def check_matcher(matcher: str, extractor: str | None, where: str = "matcher") -
                          "or use nn-ratio or nn-mutual)", where)
     from ..learned.base import require
 
-    require(f"the {matcher} matcher", where)
+    require(matcher, "matcher", where)
 
 
 @dataclass
@@ -287,10 +285,9 @@ class PairMatcher:
         return learned.match(a, b, name, self.extractor, self.conf)[0]
 
 
-# This process's matchers and prepared map images, keyed with the process id (a forked
-# worker builds its own).
+# This process's matchers, keyed with the process id (a forked worker builds its own); the
+# map images prepared for one are kept by their map (CameraMap.prepared).
 _PAIR_MATCHERS: dict[tuple, PairMatcher] = {}
-_PREPARED: OrderedDict[tuple, object] = OrderedDict()
 
 
 def pair_matcher(conf: dict, extractor: str, where: str = "matcher") -> PairMatcher:
@@ -302,26 +299,3 @@ def pair_matcher(conf: dict, extractor: str, where: str = "matcher") -> PairMatc
     if pm is None:
         pm = _PAIR_MATCHERS[key] = PairMatcher(conf, extractor, where)
     return pm
-
-
-def prepared_map_image(pm: PairMatcher, features_h5: Path, name: str, cache_size: int):
-    """A map image's features prepared for ``pm``, read from ``features_h5`` (kept in this
-    process's LRU cache of ``cache_size`` images, keyed by the file's size and time too)."""
-    from ..features import read_features
-
-    st = os.stat(features_h5)  # a rewritten file is read again
-    key = (os.getpid(), id(pm), str(features_h5), st.st_size, st.st_mtime_ns, name)
-    p = _PREPARED.get(key)
-    if p is not None:
-        _PREPARED.move_to_end(key)
-        return p
-    feats = read_features(features_h5, name)
-    if feats["extractor"] != pm.extractor:
-        raise InputError(f"the map's features are {feats['extractor']} features but the "
-                         f"query's are {pm.extractor}: extract both with one extractor "
-                         "(localize.features.extractor for query images extracted on the fly)",
-                         features_h5, name)
-    p = _PREPARED[key] = pm.prepare(feats)
-    while len(_PREPARED) > max(1, int(cache_size)):
-        _PREPARED.popitem(last=False)
-    return p

@@ -9,11 +9,13 @@ Two layouts are read, told apart by their separator:
   orders the pairs of a query (highest first).
 
 Names are image paths relative to each dataset's ``sensors/records_data`` (as both tools write
-them). Every name is checked against the query and the map before any localization starts.
+them). A file is read as UTF-8 (a byte-order mark ignored); a score must be a finite number.
+Every name is checked against the query and the map before any localization starts.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from ..errors import InputError
@@ -24,7 +26,7 @@ def read_pairs(path: str | Path) -> dict[str, list[tuple[str, float]]]:
     ``1 / (1 + rank)``. Malformed lines are errors naming the file and the line."""
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a BOM is not a name
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"could not read the pairs file: {exc}", path) from exc
     out: dict[str, list[tuple[str, float]]] = {}
@@ -59,9 +61,12 @@ def _pair(line: str, path: Path, n: int) -> tuple[str, str, float | None]:
         if len(row) == 2:
             return row[0], row[1], None
         try:
-            return row[0], row[1], float(row[2])
+            score = float(row[2])
         except ValueError:
             raise InputError(f"score {row[2]!r} is not a number", path, f"line {n}") from None
+        if not math.isfinite(score):  # one NaN would make every prior of its query NaN
+            raise InputError(f"score {row[2]!r} is not a finite number", path, f"line {n}")
+        return row[0], row[1], score
     row = line.split()
     if len(row) != 2:
         raise InputError(f"expected 'query_name db_name' (hloc) or 'query_image, map_image, "

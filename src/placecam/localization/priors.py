@@ -97,7 +97,7 @@ def resolve_mode(query: Traverse, inputs: PriorInputs, conf: dict) -> str:
         return mode
     if conf.get("pairs"):
         return "pairs"
-    if np.isfinite(query.gnss_positions()).all(1).any():
+    if np.isfinite(query.gnss_positions()[:, :2]).all(1).any():  # a fix: x, y (z may be NaN)
         return "gnss"
     if _global_type(query, inputs, conf, required=False) is not None:
         return "global_features"
@@ -139,7 +139,7 @@ def frame_priors(query: Traverse, inputs: PriorInputs, conf: dict) -> Prior:
 
 def _gnss(query: Traverse, conf: dict) -> np.ndarray:
     gnss = query.gnss_positions()
-    if not np.isfinite(gnss).all(1).any():
+    if not np.isfinite(gnss[:, :2]).all(1).any():
         raise InputError("prior 'gnss' but the query has no GNSS records (records_gnss.txt); "
                          "use --prior retrieval (or global_features, pairs)", query.root)
     if conf.get("bridge_gnss_gaps", True):
@@ -166,7 +166,7 @@ def _nearest(query: Traverse, maps: MapImages, pos: np.ndarray, k: int, dims: in
     out = []
     for i, fr in enumerate(query.frames):
         d: dict[str, np.ndarray] = {}
-        if np.isfinite(pos[i]).all():
+        if np.isfinite(pos[i, :dims]).all():
             for cam in fr.images:
                 pool = maps.pools.get(cam)
                 if pool is None or not len(pool):
@@ -234,15 +234,71 @@ def candidate_recall(table: pd.DataFrame, ks=(1, 5, 10), radii=(10.0, 25.0)) -> 
     return pd.DataFrame(out)
 
 
-def write_retrieval_recall(results: Path, out_dir: Path) -> Path | None:
-    """``out_dir/retrieval.csv``: :func:`candidate_recall` of the prior table localization
-    wrote beside ``results`` (``<stem>_prior<suffix>``); None when there is none."""
-    from ..utils.fileio import read_table, write_table
+PRIOR_TABLE_COLUMNS = ("traverse", "timestamp", "camera", "prior", "rank", "distance_m")
 
-    table = results.with_name(f"{results.stem}_prior{results.suffix}")
-    if not table.is_file():
+
+def prior_table_path(results: Path) -> Path:
+    """The prior table localization writes beside ``results``: ``<stem>_prior<suffix>``."""
+    return results.with_name(f"{results.stem}_prior{results.suffix}")
+
+
+def check_prior_table(prior: pd.DataFrame, results: pd.DataFrame, path: Path) -> None:
+    """The prior table ``path`` is of the results' localization: its columns are a prior
+    table's, its traverses the results' and each of its timestamps one of the results'
+    (else an error naming the prior table: a stale one of another run)."""
+    missing = [c for c in PRIOR_TABLE_COLUMNS if c not in prior.columns]
+    if missing:
+        raise InputError(f"not a prior table: no column {', '.join(missing)}", path)
+    stale = "a stale table of another localization (localize again, or remove it)"
+    got = sorted(set(prior["traverse"].astype(str)))
+    want = sorted(set(results["traverse"].astype(str)))
+    if not set(got) <= set(want):
+        raise InputError(f"the prior table is of traverse {', '.join(got)} and the results "
+                         f"beside it of {', '.join(want)}: {stale}", path)
+    ts = pd.to_numeric(prior["timestamp"], errors="coerce")
+    known = pd.to_numeric(results["timestamp"], errors="coerce")
+    out = ~ts.isin(set(known.dropna()))
+    if out.any():
+        first = prior["timestamp"][out].iloc[0]
+        raise InputError(f"{int(out.sum())} of its {len(prior)} rows have a timestamp the "
+                         f"results beside it do not have (first: {first}): {stale}", path)
+
+
+def retrieval_recall_table(results: Path, table: pd.DataFrame | None = None
+                           ) -> pd.DataFrame | None:
+    """:func:`candidate_recall` of the prior table localization wrote beside ``results`` (the
+    results' table: read from ``results`` unless given), checked against the results by
+    :func:`check_prior_table`; None when there is no prior table."""
+    from ..utils.fileio import read_table
+
+    path = prior_table_path(Path(results))
+    if not path.is_file():
         return None
-    return write_table(candidate_recall(read_table(table)), Path(out_dir) / "retrieval.csv")
+    prior = read_table(path)
+    if table is None:
+        table = read_table(results)
+        if "traverse" not in table.columns:  # as read_results names it
+            table = table.assign(traverse=Path(results).stem)
+    check_prior_table(prior, table, path)
+    return candidate_recall(prior)
+
+
+def save_retrieval_recall(recall: pd.DataFrame | None, out_dir: Path) -> Path | None:
+    """``out_dir/retrieval.csv`` (written atomically) from ``recall``; with None (no prior
+    table) a ``retrieval.csv`` there, of an earlier run, is removed: None."""
+    from ..utils.fileio import write_table
+
+    out = Path(out_dir) / "retrieval.csv"
+    if recall is None:
+        out.unlink(missing_ok=True)
+        return None
+    return write_table(recall, out)
+
+
+def write_retrieval_recall(results: Path, out_dir: Path) -> Path | None:
+    """``out_dir/retrieval.csv``: :func:`retrieval_recall_table` of ``results``, saved by
+    :func:`save_retrieval_recall` (None, and no retrieval.csv, without a prior table)."""
+    return save_retrieval_recall(retrieval_recall_table(Path(results)), Path(out_dir))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -260,7 +316,7 @@ def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
     row = {n: r for r, n in enumerate(maps.names)}
     check_pairs(pairs, {n for fr in query.frames for n in fr.images.values()}, set(row), path)
     pools = {cam: set(rows.tolist()) for cam, rows in maps.pools.items()}
-    cand, scores = [], []
+    cand, scores, elsewhere = [], [], []
     for fr in query.frames:
         c, s = {}, {}
         for cam, name in fr.images.items():
@@ -269,8 +325,15 @@ def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
             if got:
                 c[cam] = np.array([g[0] for g in got], np.int64)
                 s[cam] = np.array([g[1] for g in got], np.float64)
+            elif pairs.get(name):
+                elsewhere.append(name)
         cand.append(c)
         scores.append(s)
+    if elsewhere:  # e.g. hloc's retrieval over the whole database with per-camera maps
+        log.warning("%s: %d query images have pairs only with map images their camera's map "
+                    "does not hold (first: %s -> %s); each camera's map serves its own "
+                    "camera: give pairs within each camera, or build one joint map", path,
+                    len(elsewhere), elsewhere[0], pairs[elsewhere[0]][0][0])
     return cand, scores
 
 

@@ -57,7 +57,7 @@ class Route:
         if self.s is None:
             self.s = route_arclength(self.xyz)
         self.s = np.asarray(self.s, dtype=np.float64)
-        self._tree = cKDTree(self.xyz) if len(self.xyz) else None
+        self._tree = cKDTree(self.xyz[:, :2]) if len(self.xyz) else None
 
     @property
     def length_m(self) -> float:
@@ -69,21 +69,25 @@ class Route:
         return np.stack([np.interp(s, self.s, self.xyz[:, k]) for k in range(3)], axis=1)
 
     def project(self, points: np.ndarray, k: int = 4) -> tuple[np.ndarray, np.ndarray]:
-        """Arc length and distance of the nearest route point for each point [N x 3].
+        """Arc length and horizontal distance of the nearest route point for each point
+        [N x 3] (or [N x 2]), measured in x, y: a GNSS fix's height is often in another datum
+        than the trajectories' (ellipsoidal vs orthometric: tens of metres) and is the
+        noisiest coordinate, so it places no frame. The arc length is the route's own (3D).
 
-        Points with NaN get NaN for both. Uses the ``k`` nearest vertices and their adjacent
-        segments, so it is O(N log M) for a route of M vertices.
+        Points with NaN in x or y get NaN for both. Uses the ``k`` nearest vertices and their
+        adjacent segments, so it is O(N log M) for a route of M vertices.
         """
-        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
         n = len(pts)
         s_out = np.full(n, np.nan)
         d_out = np.full(n, np.nan)
         ok = np.isfinite(pts).all(axis=1)
         if not ok.any() or self._tree is None:
             return s_out, d_out
+        xy = self.xyz[:, :2]
         if len(self.xyz) == 1:
             s_out[ok] = 0.0
-            d_out[ok] = np.linalg.norm(pts[ok] - self.xyz[0], axis=1)
+            d_out[ok] = np.linalg.norm(pts[ok] - xy[0], axis=1)
             return s_out, d_out
         q = pts[ok]
         kk = min(k, len(self.xyz))
@@ -92,8 +96,8 @@ class Route:
         # candidate segments: (i-1, i) and (i, i+1) for each nearest vertex i
         seg = np.concatenate([idx - 1, idx], axis=1)
         seg = np.clip(seg, 0, len(self.xyz) - 2)
-        a = self.xyz[seg]
-        b = self.xyz[seg + 1]
+        a = xy[seg]
+        b = xy[seg + 1]
         ab = b - a
         L2 = np.einsum("nkj,nkj->nk", ab, ab)
         t = np.einsum("nkj,nkj->nk", q[:, None, :] - a, ab) / np.where(L2 > 0, L2, 1.0)
@@ -293,5 +297,5 @@ def read_logs(path) -> pd.DataFrame:
             raise InputError(f"overlaps row {i - 1}: s_start_m {show(st[i])} is before its s_end_m "
                              f"({show(en[i - 1])})", path, f"row {i}")
     df["log"] = df["log"].astype(str)
-    df["env"] = df["env"].fillna("").astype(str)
+    df["env"] = df["env"].astype(object).fillna("").astype(str)
     return df

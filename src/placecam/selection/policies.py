@@ -68,6 +68,9 @@ NO_CHOICE = -1
 # The result statistic each policy reads to choose a camera at query time.
 POLICY_NEEDS = {"num3d": "num_matches_3d", "inliers": "num_inliers",
                 "inlier_ratio": "inlier_ratio", "hybrid": "num_inliers"}
+# The policies that read each frame's place (its coarse prior): without any placed frame they
+# would be the route-wide static camera everywhere, under their own name.
+PLACE_POLICIES = ("dynamic", "hybrid", "oracle_place", "gpnp_best2")
 STAT_COLUMNS = ["num_matches_3d", "num_inliers", "inlier_ratio"]
 
 
@@ -359,9 +362,16 @@ def not_applicable(ctx: QueryContext, names: list[str] | None = None) -> dict[st
     """Why each named policy (default: all) cannot be scored on these results; a policy that
     can is not in the dict. A statistic is missing when no image of the results has it."""
     out = {}
+    placed = bool((ctx.place_idx >= 0).any())
     for n in names or DEFAULT_POLICIES:
         stat = POLICY_NEEDS.get(n)
-        if stat is not None and not ctx.known.get(stat, True):
+        if n in PLACE_POLICIES and not placed:
+            out[n] = (f"no query frame has a place (its coarse prior missing, or farther than "
+                      f"max_offroute_m = {ctx.selection.config.places.max_offroute_m:g} m from "
+                      "the route): give the frames a prior (GNSS, or a localizer's)")
+        elif n == "static" and ctx.selection.global_static is None:
+            out[n] = "the selection names no static camera (global_static_camera)"
+        elif stat is not None and not ctx.known.get(stat, True):
             out[n] = f"the results have no {stat} (all NaN, as in results imported from another localizer)"
         elif n == "gpnp" and not ctx.has_gpnp.any():
             out[n] = "the results have no multi-camera (gpnp) rows"

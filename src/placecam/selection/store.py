@@ -21,6 +21,9 @@ weighting gives each sample the weight ``0.5 ** (age / half_life)``: age in days
 capture time to the store's newest capture, or in traverses (0 for the newest traverse, by
 time, not by the order of folding). No half-life is the paper's unweighted KDE, and then the
 selection of a one-traverse store is bit-identical to ``learn_selection`` on that traverse.
+A half-life in days needs capture times in microseconds: a store whose capture times span
+less than one second, oldest to newest (:data:`MIN_DAY_WEIGHTED_SPAN_US`: frame indices, not
+microseconds), is refused with it; a half-life in traverses needs no times.
 """
 
 from __future__ import annotations
@@ -57,6 +60,9 @@ FORMAT = "placecam.store/1"
 MANIFEST = "store.json"
 PLACE, SLICE, ROUTE = 0, 1, 2
 US_PER_DAY = 86_400e6
+# A half-life in days reads capture times as microseconds: a store whose times span less than
+# this, oldest to newest (frame indices, a frame per "microsecond"), has none to weight by.
+MIN_DAY_WEIGHTED_SPAN_US = 1_000_000
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 SCHEMA = pa.schema([
     ("kind", pa.int8()), ("window", pa.int32()), ("arm", pa.string()),
@@ -359,6 +365,18 @@ class Recency:
         return None
 
 
+def check_day_weighting(first_us: dict[str, int], last_us: dict[str, int]) -> None:
+    """A half-life in days weights by capture times in microseconds: refused (an error naming
+    the half-life in days) when the traverses' times, ``first_us`` to ``last_us`` per
+    traverse id, span less than :data:`MIN_DAY_WEIGHTED_SPAN_US` oldest to newest."""
+    span = max(last_us.values()) - min(first_us.values())
+    if span < MIN_DAY_WEIGHTED_SPAN_US:
+        raise InputError(f"the store's capture times span {span} oldest to newest, less "
+                         "than one second in microseconds: frame indices, not microsecond "
+                         "times, and every sample would weigh the same; give a half-life in "
+                         "traverses (--half-life-traverses)", "half-life in days")
+
+
 def window_costs(x: np.ndarray, weights: np.ndarray | None,
                  conf: SelectionConfig) -> tuple[np.ndarray, np.ndarray]:
     """Expected cost (NaN without a sample) and sample count, each [W x C], of window samples
@@ -445,6 +463,9 @@ def select_from_store(
     store = Path(store)
     man = _read_manifest(store, route)
     recency = Recency(half_life_days, half_life_traverses)
+    if recency.half_life_days is not None:
+        check_day_weighting({t: v["first_us"] for t, v in man["traverses"].items()},
+                            {t: v["last_us"] for t, v in man["traverses"].items()})
     pconf = _check_places(man, conf, _manifest_path(store, man["route"]))
     conf = SelectionConfig(places=pconf, cost=(conf or SelectionConfig()).cost,
                            min_samples=(conf or SelectionConfig()).min_samples)

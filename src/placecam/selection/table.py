@@ -336,10 +336,22 @@ def _full_selection(d: dict, path: Path) -> Selection:
         row["chosen_camera"] = p["chosen_camera"]
         row["fallback"] = p["fallback"]
         rows.append(row)
-    table = pd.DataFrame(rows)
+    table = _places_in_route_order(pd.DataFrame(rows))
+    off = d.get("max_offroute_m", conf.places.max_offroute_m)
+    if not (_finite(off) and float(off) == conf.places.max_offroute_m):
+        raise InputError(f"max_offroute_m is {_json_kind(off)} but config.places.max_offroute_m "
+                         f"is {conf.places.max_offroute_m:g}: give one value", path)
     places = Places(route, table["s_start_m"].to_numpy(float), table["s_end_m"].to_numpy(float))
     return Selection(cams, table, places, Segmentation(slices), static, d["global_static_camera"],
                      conf)
+
+
+def _places_in_route_order(table: pd.DataFrame) -> pd.DataFrame:
+    """The places (their ids and bounds checked on reading) sorted along the route by centre:
+    a frame's place is the nearest centre, found by their order."""
+    centre = 0.5 * (table["s_start_m"].to_numpy(float) + table["s_end_m"].to_numpy(float))
+    order = np.lexsort((table["place_id"].to_numpy(), centre))
+    return table.iloc[order].reset_index(drop=True)
 
 
 def _minimal_selection(d: dict, path: Path) -> Selection:
@@ -365,7 +377,7 @@ def _minimal_selection(d: dict, path: Path) -> Selection:
     places = Places(route, route.s.copy(), route.s.copy())
     seg = make_segmentation(route.length_m, None, max(route.length_m, 1.0))
     static = d.get("global_static_camera")
-    return Selection(cams, table, places, seg, {0: static} if static else {}, static, conf)
+    return Selection(cams, table, places, seg, {0: static}, static, conf)  # static: None too
 
 
 def result_matrices(
@@ -375,8 +387,9 @@ def result_matrices(
     """[F x C] matrices of result columns per frame and camera; NaN where there is no row.
 
     Failures carry inf errors (the results schema). A row whose timestamp is not a frame of
-    the dataset is an error naming the file and the row. The ``gpnp`` rows are left out unless
-    ``cameras`` names ``gpnp`` (an arm, :mod:`placecam.selection.arms`).
+    the dataset is an error naming the file and the row, and so are two rows for one frame and
+    camera (of two traverses or runs: one would silently win). The ``gpnp`` rows are left out
+    unless ``cameras`` names ``gpnp`` (an arm, :mod:`placecam.selection.arms`).
     """
     single = (results["camera"] != GPNP).to_numpy() | (GPNP in cameras)
     r = results[single]
@@ -389,12 +402,30 @@ def result_matrices(
         )
     ci = pd.Index(cameras).get_indexer(r["camera"])
     keep = ci >= 0
+    _check_one_row_per_cell(r, fi, ci, keep, len(cameras), source)
     out = {}
     for col in columns:
         M = np.full((len(timestamps), len(cameras)), np.nan)
         M[fi[keep], ci[keep]] = r[col].to_numpy(float)[keep]
         out[col] = M
     return out
+
+
+def _check_one_row_per_cell(r: pd.DataFrame, fi: np.ndarray, ci: np.ndarray, keep: np.ndarray,
+                            n_cams: int, source: str) -> None:
+    """An error naming the second row when two rows fill one (frame, camera) cell."""
+    cell = fi[keep].astype(np.int64) * n_cams + ci[keep]
+    _, first, counts = np.unique(cell, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        c = cell[first[np.flatnonzero(counts > 1)[0]]]
+        rows = np.flatnonzero(keep)[np.flatnonzero(cell == c)[:2]]
+        a, b = r.iloc[rows[0]], r.iloc[rows[1]]
+        trav = (f" (traverses {a['traverse']!r} and {b['traverse']!r})"
+                if "traverse" in r.columns and a["traverse"] != b["traverse"] else "")
+        raise InputError(f"a second row for timestamp {a['timestamp']} camera {a['camera']}"
+                         f"{trav}: one results table holds one traverse's rows here (split it, "
+                         "or fold the traverses into a store with `placecam update`)", source,
+                         f"row {r.index[rows[1]]}")
 
 
 def error_matrix(

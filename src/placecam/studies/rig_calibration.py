@@ -193,26 +193,13 @@ def prepare_level(sources: dict[str, Path], level_dir: Path, level: CalibrationL
     return out
 
 
-def _recall_and_failures(flags: np.ndarray, slice_id: np.ndarray, conf) -> dict:
-    """Recall (%) per tolerance and failed slices (recall below the failure fraction)."""
-    from ..evaluate import recall_column
-
-    out = {}
-    for j, (t, r) in enumerate(conf.thresholds):
-        out[recall_column(t, r)] = 100.0 * float(flags[:, j].mean()) if len(flags) else np.nan
-        per_slice = pd.Series(flags[:, j]).groupby(slice_id).mean()
-        out[f"failed_slices_{j}"] = int((per_slice < conf.failure_recall[j]).sum())
-    out["total_slices"] = int(len(np.unique(slice_id)))
-    return out
-
-
 def level_table(ev, results: pd.DataFrame, level: CalibrationLevel | dict) -> pd.DataFrame:
     """One row per policy of the evaluation ``ev`` and one per localized camera or arm of
     ``results`` (``policy = "camera:<name>"``: that camera alone, or a GPnP row kind, on every
     frame): recall per tolerance and failed slices per tolerance, over the frames on the
     route (a missing or failed row is a miss). ``level``: a calibration level, or the
     leading columns as a dict (``{"level": ..., ...}``)."""
-    from ..evaluate import recall_flags
+    from ..evaluate import recall_and_failures, recall_flags
 
     pf = ev.per_frame[ev.per_frame["on_route"]]
     rows = []
@@ -220,7 +207,7 @@ def level_table(ev, results: pd.DataFrame, level: CalibrationLevel | dict) -> pd
         flags = x[[f"recalled_{j}" for j in range(len(ev.conf.thresholds))]].to_numpy(bool)
         rows.append({"policy": policy, "kind": "policy",
                      "cameras_per_frame": float(x["n_localized"].mean()),
-                     **_recall_and_failures(flags, x["slice_id"].to_numpy(), ev.conf)})
+                     **recall_and_failures(flags, x["slice_id"].to_numpy(), ev.conf)})
     frames = pf.drop_duplicates("timestamp")[["timestamp", "slice_id"]]
     for cam, r in results.groupby("camera", sort=True):
         r = frames.merge(r.drop_duplicates("timestamp"), on="timestamp", how="left")
@@ -229,7 +216,7 @@ def level_table(ev, results: pd.DataFrame, level: CalibrationLevel | dict) -> pd
         a = np.where(ok, r["r_err_deg"].to_numpy(np.float64), np.inf)
         flags = recall_flags(t, a, ev.conf.thresholds)
         rows.append({"policy": f"camera:{cam}", "kind": "camera", "cameras_per_frame": np.nan,
-                     **_recall_and_failures(flags, r["slice_id"].to_numpy(), ev.conf)})
+                     **recall_and_failures(flags, r["slice_id"].to_numpy(), ev.conf)})
     df = pd.DataFrame(rows)
     lead = level if isinstance(level, dict) else {
         "level": level.name, "rotation_deg": level.rotation_deg,

@@ -182,7 +182,10 @@ def load_before_egl() -> None:
     import sys
 
     if "torchvision" not in sys.modules and importlib.util.find_spec("torchvision") is not None:
-        import torchvision.ops  # noqa: F401  (its C extension, before the EGL context)
+        try:
+            import torchvision.ops  # noqa: F401  (its C extension, before the EGL context)
+        except Exception:  # noqa: BLE001  a broken install loads no extension later either
+            pass
 
 
 class FramePool:
