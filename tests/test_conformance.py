@@ -121,12 +121,14 @@ def _pairs_from_truth(world, k: int = 5) -> list[tuple[str, str, float]]:
     return out
 
 
-@pytest.mark.parametrize("layout", ["hloc", "kapture"])
+@pytest.mark.parametrize("layout", ["hloc", "hloc_prefixed", "kapture"])
 def test_a_pairs_file_serves_as_the_prior(world, original, tmp_path, layout):
     pairs = _pairs_from_truth(world)
     path = tmp_path / "pairs.txt"
     if layout == "hloc":
         path.write_text("".join(f"{q} {m}\n" for q, m, _ in pairs))
+    elif layout == "hloc_prefixed":  # hloc given the folder above both datasets' images
+        path.write_text("".join(f"query/{q} ./mapping/{m}\n" for q, m, _ in pairs))
     else:
         path.write_text("# query_image, map_image, score\n"
                         + "".join(f"{q}, {m}, {s:.2f}\n" for q, m, s in pairs))

@@ -219,3 +219,16 @@ def test_api_replay_writes_the_table_it_returns(tmp_path):
     back = pd.read_csv(r.paths["replay"])
     assert back["traverse_index"].tolist() == [1, 2] and len(r.table) == 2
     assert back[R25].to_numpy() == pytest.approx(r.table[R25].to_numpy(), rel=1e-12)
+
+
+def test_a_half_life_in_days_over_frame_index_times_is_refused():
+    fl = fleet(3)
+    for k, t in enumerate(fl):  # frame indices, as some kapture imports give: one second in all
+        t.time_us = k
+        t.results["timestamp"] -= t.results["timestamp"].min()
+        t.frames["timestamp"] -= t.frames["timestamp"].min()
+    conf = ReplayConfig(**{**CONF, "half_life_traverses": None}, half_life_days=7.0,
+                        policies=["continual_full_recency"])
+    with pytest.raises(InputError, match=r"^half-life in days: the store's capture times span "
+                                         r"\d+ oldest to newest, less than one second"):
+        replay(fl, conf)

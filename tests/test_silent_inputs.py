@@ -235,3 +235,18 @@ def test_whole_frame_counts_and_fractional_metres_are_kept():
     assert isinstance(pc.length_frames, int)
     pc = _place_conf("distance", 40.9, 10.7, 1000.0, 30.0)
     assert (pc.length_m, pc.stride_m, pc.length_frames) == (40.9, 10.7, 40)
+
+
+def test_a_tolerance_with_frames_given_as_a_table_is_refused_by_update(tmp_path):
+    import pandas as pd
+
+    from placecam.selection.store import update_store
+
+    frames = pd.read_csv("tests/data/training_frames.csv")
+    with pytest.raises(InputError) as exc:
+        update_store(tmp_path / "store", "tests/data/training_results.csv", frames,
+                     time_tolerance_us=5000)
+    assert str(exc.value) == ("time_tolerance_us: is 5000, but the frames are a table, whose "
+                              "rows are frames already: only a kapture folder's images are "
+                              "grouped by time")
+    assert not (tmp_path / "store").exists()

@@ -49,6 +49,7 @@ from ..selection.store import (
     SLICE,
     Recency,
     arm_matrices,
+    check_day_weighting,
     check_tables,
     project_traverse,
     traverse_ages,
@@ -411,6 +412,9 @@ def replay(traverses: list[FleetTraverse], conf: ReplayConfig | None = None,
     lay = _layout(traverses, conf, logs)
     need_proxy = any(s.signal == "proxy" for s in specs)
     preps = [_prepare(t, k, lay, conf, need_proxy) for k, t in enumerate(traverses)]
+    if conf.half_life_days is not None and any(s.recency for s in specs):
+        check_day_weighting({str(k): int(q.capture_us.min()) for k, q in enumerate(preps)},
+                            {str(k): int(q.capture_us.max()) for k, q in enumerate(preps)})
     rows = [r for s in specs for r in _replay_policy(s, preps, lay, conf)]
     df = pd.DataFrame(rows)
     rank = df["policy"].map({n: i for i, n in enumerate(conf.policy_names)})

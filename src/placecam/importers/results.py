@@ -38,6 +38,7 @@ import pandas as pd
 
 from ..data.dataset import Traverse
 from ..data.kapture_io import check_kapture_text, read_traverse
+from ..data.names import NameIndex
 from ..data.results import (
     ERROR_FRAMES,
     GPNP,
@@ -79,32 +80,15 @@ class ImageNames:
     names)."""
 
     def __init__(self, query: Traverse):
-        self.key: dict[str, Key] = {}
-        self.by_suffix: dict[str, list[str]] = {}
-        for fr in query.frames:
-            for cam, name in fr.images.items():
-                self.key[name] = (fr.timestamp, cam)
-                parts = name.split("/")
-                for k in range(1, len(parts)):
-                    self.by_suffix.setdefault("/".join(parts[k:]), []).append(name)
+        self.key: dict[str, Key] = {name: (fr.timestamp, cam) for fr in query.frames
+                                    for cam, name in fr.images.items()}
+        self.index = NameIndex(self.key)
         self.root = query.root
 
     def resolve(self, name: str, source: str | Path) -> Key | None:
         """The query image of ``name`` (None: not in the query); several is an error."""
-        name = name.strip().removeprefix("./")
-        if name in self.key:
-            return self.key[name]
-        parts = name.split("/")
-        for k in range(1, len(parts)):  # a name relative to a folder above the image root
-            if "/".join(parts[k:]) in self.key:
-                return self.key["/".join(parts[k:])]
-        hits = self.by_suffix.get(name, [])
-        if len(hits) > 1:
-            raise InputError(
-                f"image name {name!r} is ambiguous: {len(hits)} query image paths end with it "
-                f"({', '.join(sorted(hits)[:3])}, ...); write the path relative to the image "
-                "root (hloc: prepend_camera_name, or the full name)", source)
-        return self.key[hits[0]] if hits else None
+        found = self.index.resolve(name, source)
+        return None if found is None else self.key[found]
 
     def check_known(self, unknown: list[str], source: str | Path) -> None:
         """An error listing a few of the ``unknown`` names, if any."""

@@ -74,6 +74,22 @@ def _pair(line: str, path: Path, n: int) -> tuple[str, str, float | None]:
     return row[0], row[1], None
 
 
+def resolve_pairs(pairs: dict[str, list[tuple[str, float]]], query_names: set[str],
+                  map_names: set[str], path: Path) -> dict[str, list[tuple[str, float]]]:
+    """The pairs with each name resolved to the query's or the maps' own
+    (:class:`placecam.data.names.NameIndex`: ``query/FL/1.jpg`` or ``./FL/1.jpg`` as hloc
+    writes them is ``FL/1.jpg``), then checked (:func:`check_pairs`)."""
+    from ..data.names import NameIndex
+
+    qi, mi = NameIndex(query_names), NameIndex(map_names, "map image")
+    out: dict[str, list[tuple[str, float]]] = {}
+    for q, lst in pairs.items():
+        key = qi.resolve(q, path) or q
+        out.setdefault(key, []).extend((mi.resolve(m, path) or m, sc) for m, sc in lst)
+    check_pairs(out, query_names, map_names, path)
+    return out
+
+
 def check_pairs(pairs: dict[str, list[tuple[str, float]]], query_names: set[str],
                 map_names: set[str], path: Path) -> None:
     """Every query name of the pairs is a query image and every map name a map image."""

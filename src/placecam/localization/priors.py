@@ -305,7 +305,7 @@ def write_retrieval_recall(results: Path, out_dir: Path) -> Path | None:
 # The image-based priors: each returns, per frame and camera, candidate rows and their scores.
 
 def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
-    from .pairs_file import check_pairs, read_pairs
+    from .pairs_file import read_pairs, resolve_pairs
 
     path = Path(conf["pairs"]) if conf.get("pairs") else None
     if path is None:
@@ -314,7 +314,8 @@ def _from_pairs(query: Traverse, inputs: PriorInputs, conf: dict, k: int):
     pairs = read_pairs(path)
     maps = inputs.maps
     row = {n: r for r, n in enumerate(maps.names)}
-    check_pairs(pairs, {n for fr in query.frames for n in fr.images.values()}, set(row), path)
+    pairs = resolve_pairs(pairs, {n for fr in query.frames for n in fr.images.values()},
+                          set(row), path)
     pools = {cam: set(rows.tolist()) for cam, rows in maps.pools.items()}
     cand, scores, elsewhere = [], [], []
     for fr in query.frames:

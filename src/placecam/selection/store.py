@@ -99,6 +99,10 @@ def _inputs(results, frames, time_tolerance_us: int) -> tuple[pd.DataFrame, pd.D
     """The results and frames tables (read from files, or given), checked."""
     src = str(results) if not isinstance(results, pd.DataFrame) else "<results>"
     res = results if isinstance(results, pd.DataFrame) else read_results(results, True)
+    if isinstance(frames, pd.DataFrame) and time_tolerance_us:
+        raise InputError(f"is {time_tolerance_us}, but the frames are a table, whose rows are "
+                         "frames already: only a kapture folder's images are grouped by time",
+                         "time_tolerance_us")
     fr = frames if isinstance(frames, pd.DataFrame) else read_frames(frames, time_tolerance_us)
     check_tables(res, fr, src, str(frames) if not isinstance(frames, pd.DataFrame) else "<frames>")
     return res, fr, src
