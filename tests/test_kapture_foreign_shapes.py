@@ -420,3 +420,29 @@ def test_a_byte_order_mark_is_named_not_a_field_count(tmp_path, capsys, name):
     line = cli_error(["select", "--results", DATA / "training_results.csv", "--frames", root,
                       "--out", tmp_path / "o"], capsys)
     assert line == f"error: {want}"
+
+
+def test_an_image_folder_imported_without_calibration_asks_for_intrinsics(tmp_path):
+    """kapture_import_image_folder writes ``UNKNOWN_CAMERA, width, height``."""
+    root = base(tmp_path / "b")
+    f = root / "sensors" / "sensors.txt"
+    lines = f.read_text().splitlines()
+    n, row = next((i, t) for i, t in enumerate(lines, 1) if t.startswith("FL,"))
+    sid, name, kind, _model, w, h, *_ = (v.strip() for v in row.split(","))
+    lines[n - 1] = f"{sid}, {name}, {kind}, UNKNOWN_CAMERA, {w}, {h}"
+    f.write_text("\n".join(lines) + "\n")
+    assert message(read_traverse, root) == (
+        f"{f}: line {n}: camera 'FL': model UNKNOWN_CAMERA (an image folder imported without "
+        "calibration) has no intrinsics, and localization needs them: give the camera's "
+        "calibration in sensors.txt, e.g. SIMPLE_RADIAL, width, height, f, cx, cy, k (COLMAP's "
+        f"first guess: f = 1.2 x {max(int(w), int(h))}, the larger side; cx, cy the image "
+        "centre; k = 0)")
+
+
+def test_a_sensors_file_without_kaptures_header_is_named(tmp_path):
+    root = base(tmp_path / "b")
+    f = root / "sensors" / "sensors.txt"
+    f.write_text("\n".join(f.read_text().splitlines()[1:]) + "\n")
+    assert message(read_traverse, root) == (
+        f"{f}: line 1: the first line is not kapture's header ('# kapture format: 1.1'), from "
+        "which kapture's reader takes the format version: add it")

@@ -180,10 +180,23 @@ def _check_camera_id(sid: str, path: Path, rec: str) -> None:
                          f"multi-camera estimates so ({names}); rename the camera", path, rec)
 
 
+def _check_header(path: Path) -> None:
+    """kapture reads the dataset's format version from sensors.txt's first line: without it,
+    its reader fails on ``float(None)``; named here instead."""
+    from kapture.io.csv import get_version_from_csv_file
+
+    if path.is_file() and get_version_from_csv_file(str(path)) is None:
+        raise InputError("the first line is not kapture's header ('# kapture format: 1.1'), "
+                         "from which kapture's reader takes the format version: add it",
+                         path, "line 1")
+
+
 def _check_sensors(path: Path) -> _Checked:
     lines: dict[str, str] = {}
     types: dict[str, str] = {}
-    for rec, row in _rows(path, ("sensor_id", "name", "sensor_type"), exact=False):
+    rows = _rows(path, ("sensor_id", "name", "sensor_type"), exact=False)  # a BOM named first
+    _check_header(path)
+    for rec, row in rows:
         sid, typ = row[0], row[2]
         _no_duplicate(lines, sid, rec, f"sensor id {sid!r}", path)
         types[sid] = typ
@@ -205,6 +218,13 @@ def _check_sensors(path: Path) -> _Checked:
             raise InputError(f"camera {sid!r}: width and height must be positive integers, got "
                              f"{row[4]}, {row[5]}", path, rec)
         supported = kapture_camera_models()
+        if row[3] == "UNKNOWN_CAMERA":  # kapture_import_image_folder's: size only
+            raise InputError(
+                f"camera {sid!r}: model UNKNOWN_CAMERA (an image folder imported without "
+                "calibration) has no intrinsics, and localization needs them: give the "
+                "camera's calibration in sensors.txt, e.g. SIMPLE_RADIAL, width, height, f, cx, "
+                f"cy, k (COLMAP's first guess: f = 1.2 x {max(int(vals[0]), int(vals[1]))}, the "
+                "larger side; cx, cy the image centre; k = 0)", path, rec)
         if row[3] in CAMERA_MODEL_NUM_PARAMS and row[3] not in supported:
             raise InputError(f"camera {sid!r}: kapture cannot store COLMAP's camera model "
                              f"{row[3]} (supported: {', '.join(supported)})", path, rec)
