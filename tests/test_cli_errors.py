@@ -27,6 +27,8 @@ def run_cli(args: list[str], capsys) -> tuple[int, str]:
 CASES = {
     "synth unknown scenario": (["synth", "--out", "{tmp}/s", "--scenario", "nope"],
                                r"^error: --scenario: unknown scenario 'nope'; known: tiny, demo, paper, paper_stretches, fleet_tiny, fleet$"),
+    "synth zero workers": (["synth", "--out", "{tmp}/s", "--scenario", "tiny", "--workers", "0"],
+                           r"^error: --workers: must be a finite integer > 0, got 0$"),
     "synth bad size": (["synth", "--out", "{tmp}/s", "--size", "12x"],
                        r"^error: --size: must look like 640x480, got '12x'$"),
     "synth out is a file": (["synth", "--out", "{file}"],

@@ -76,3 +76,25 @@ def test_a_minimal_selection_without_a_static_camera_scores_no_static_policy(tmp
     md = (out / "summary.md").read_text()
     assert "n/a: Static cam: the selection names no static camera (global_static_camera)." in md
     assert len(_dynamic(out)) == 3
+
+
+def test_arm_names_that_are_no_identifiers_select_and_evaluate(tmp_path):
+    """A setting arm (``FL.kp1024``) or a camera named ``cam-FR`` is a column name like any."""
+    names = {"FL": "FL.kp1024", "FR": "cam-FR"}
+    tr = pd.read_csv(f"{DATA}/training_results.csv").replace({"camera": names})
+    q = pd.read_csv(f"{DATA}/query_results.csv").replace({"camera": names})
+    tr.to_csv(tmp_path / "t.csv", index=False)
+    q.to_csv(tmp_path / "q.csv", index=False)
+    api.select(out=tmp_path / "sel", results=tmp_path / "t.csv",
+               frames=f"{DATA}/training_frames.csv", logs=f"{DATA}/logs.csv")
+    d = json.loads((tmp_path / "sel" / "selection.json").read_text())
+    assert {"FL.kp1024", "cam-FR"} <= set(d["cameras"]) == set(d["places"][0]["cost"])
+    out = _evaluate(tmp_path, tmp_path / "sel" / "selection.json", results=tmp_path / "q.csv")
+    ref = _evaluate(tmp_path, _plain_selection(tmp_path), "ref")
+    assert _dynamic(out) == _dynamic(ref)
+
+
+def _plain_selection(tmp_path):
+    api.select(out=tmp_path / "plain", results=f"{DATA}/training_results.csv",
+               frames=f"{DATA}/training_frames.csv", logs=f"{DATA}/logs.csv")
+    return tmp_path / "plain" / "selection.json"

@@ -135,7 +135,10 @@ def synth(*, out: str | Path, scenario: str = "demo", seed: int = 0, length_m: f
     see docs/scaling.md."""
     from .synth import SCENARIOS, generate
     from .utils.executor import executor_spec
+    from .utils.validate import positive
 
+    if workers is not None:  # None: the renderer's default; 0 is an error, as for every stage
+        workers = positive(workers, "workers", integer=True)
     executor_spec(executor, scheduler, workers or 1)
 
     if scenario not in SCENARIOS:

@@ -623,7 +623,13 @@ def arm_study(train_results: pd.DataFrame, train_frames: pd.DataFrame,
 
     arm_conf = arm_conf or ArmConfig()
     eval_conf = eval_conf or EvalConfig()
-    cams = cameras or rig_cameras(train_results["camera"])
+    have = rig_cameras(train_results["camera"])
+    cams = list(cameras) if cameras else have
+    bad = [c for c in cams if c not in have]
+    if bad or len(set(cams)) < len(cams):
+        what = (f"{', '.join(bad)} not single cameras of the training results" if bad else
+                "a camera named twice")
+        raise InputError(f"{what} (they have {', '.join(have)})", "cameras")
     ac = arm_costs(train_results, train_frames, cams, arm_conf.arms, arm_conf.selection, logs,
                    costs, (arm_conf.compute_column,))
     sels, kind, lam = {}, {}, {}

@@ -28,6 +28,8 @@ frame (exploration included) and extra localizations in percent of the deploy ch
 
 from __future__ import annotations
 
+import math
+import numbers
 import re
 from dataclasses import dataclass, field
 
@@ -109,6 +111,12 @@ class ReplayConfig:
     policies: list[str] | None = None
 
     def __post_init__(self) -> None:
+        if len(self.thresholds) == 0:
+            raise InputError("no tolerance to score: give at least one (t_err_m, r_err_deg)",
+                             "replay.thresholds")
+        if self.policies is not None and len(self.policies) == 0:
+            raise InputError("no policy to replay: give at least one, or leave it out for "
+                             "the defaults", "replay.policies")
         if len(self.failure_recall) != len(self.thresholds):
             raise InputError(f"{len(self.failure_recall)} values for {len(self.thresholds)} "
                              "thresholds", "replay.failure_recall")
@@ -200,6 +208,39 @@ def _cameras_per_arm(traverses: list[FleetTraverse], arms: list[str]) -> np.ndar
     return np.array([int(n[a]) for a in arms], np.int64)
 
 
+_RESULT_FIELDS = ("timestamp", "camera", "t_err_m", "r_err_deg")
+_FRAME_FIELDS = ("timestamp", "x", "y", "z", "prior_x", "prior_y", "prior_z")
+
+
+def _check_traverse(t: FleetTraverse) -> None:
+    """The fields a replay reads: result and frame columns and an integer ``time_us``; a
+    missing one is an error naming the traverse and the field."""
+    src = f"traverse {t.traverse_id}"
+    for what, table, need in (("results", t.results, _RESULT_FIELDS),
+                              ("frames", t.frames, _FRAME_FIELDS)):
+        missing = [c for c in need if c not in table.columns]
+        if missing:
+            raise InputError(f"missing column {missing[0]!r} (need {', '.join(need)})",
+                             f"{src}: {what}")
+    v = t.time_us
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or (
+            not float(v).is_integer()):
+        raise InputError(f"must be a finite integer (microseconds), got {v!r}",
+                         f"{src}: time_us")
+
+
+def _check_arms(M: dict[str, np.ndarray], ts: np.ndarray, arms: list[str], src: str) -> None:
+    """Every arm localized on every frame (:class:`FleetTraverse`): an arm without a row
+    at a frame is an error naming the traverse, the arm and its first such frame."""
+    absent = np.isnan(M["_row"])
+    if absent.any():
+        a = int(np.flatnonzero(absent.any(axis=0))[0])
+        i = int(np.flatnonzero(absent[:, a])[0])
+        raise InputError(f"arm {arms[a]!r} has no result at frame {ts[i]} ({int(absent[:, a].sum())} "
+                         f"of {len(ts)} frames): every arm must be localized on every frame",
+                         src)
+
+
 def _layout(traverses: list[FleetTraverse], conf: ReplayConfig, logs) -> _Layout:
     ids = [t.traverse_id for t in traverses]
     dup = sorted({i for i in ids if ids.count(i) > 1})
@@ -209,6 +250,7 @@ def _layout(traverses: list[FleetTraverse], conf: ReplayConfig, logs) -> _Layout
         raise InputError(f"a replay needs at least 2 traverses (one to train on), got "
                          f"{len(traverses)}", "traverses")
     for t in traverses:
+        _check_traverse(t)
         check_tables(t.results, t.frames, f"traverse {t.traverse_id}: results",
                      f"traverse {t.traverse_id}: frames")
     arms = sorted(set().union(*(set(map(str, t.results["camera"].unique())) for t in traverses)))
@@ -231,7 +273,9 @@ def _prepare(t: FleetTraverse, k: int, lay: _Layout, conf: ReplayConfig,
         raise InputError(f"no frame of traverse {k} is within max_offroute_m "
                          f"({pconf.max_offroute_m:g} m) of a place of traverse 0's route: "
                          "results of another route?", src)
-    M = arm_matrices(t.results, ts, lay.arms, ["t_err_m", "r_err_deg"], src)
+    M = arm_matrices(t.results.assign(_row=1.0), ts, lay.arms,
+                     ["t_err_m", "r_err_deg", "_row"], src)
+    _check_arms(M, ts, lay.arms, src)
     prior = frames[["prior_x", "prior_y", "prior_z"]].to_numpy(np.float64)
     place, _, _ = assign_places(lay.places, prior, pconf.max_offroute_m)
     s_all, d_all = lay.places.route.project(gt)

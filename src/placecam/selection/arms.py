@@ -135,9 +135,19 @@ def merge_setting_results(runs: dict[str, pd.DataFrame]) -> pd.DataFrame:
     return out
 
 
-def read_arm_costs(path: str | Path) -> dict[str, dict[str, float]]:
+class GivenCosts(dict):
+    """The costs of :func:`read_arm_costs` ({arm: {column: value}}), with the file they came
+    from and each arm's row there, for the errors of :func:`check_given_costs`."""
+
+    def __init__(self, costs: dict, path: str | Path = "costs", rows: dict | None = None):
+        super().__init__(costs)
+        self.path = str(path)
+        self.rows = dict(rows or {})
+
+
+def read_arm_costs(path: str | Path) -> GivenCosts:
     """Compute costs given by the user: a CSV with ``arm`` and ``cameras_localized`` and/or
-    ``seconds_per_frame`` per row -> {arm: {column: value}}."""
+    ``seconds_per_frame`` per row -> {arm: {column: value}}; an arm on two rows is an error."""
     from ..utils.fileio import read_table
 
     df = read_table(path)
@@ -145,7 +155,12 @@ def read_arm_costs(path: str | Path) -> dict[str, dict[str, float]]:
         raise InputError("an arm costs table has columns arm and cameras_localized and/or "
                          f"seconds_per_frame, got {list(df.columns)}", path)
     out: dict[str, dict[str, float]] = {}
+    rows: dict[str, int] = {}
     for i, r in enumerate(df.to_dict("records")):
+        arm = str(r["arm"])
+        if arm in rows:
+            raise InputError(f"arm {arm!r} is also on row {rows[arm]}: one row per arm", path,
+                             f"row {i}")
         vals = {}
         for c in ("cameras_localized", "seconds_per_frame"):
             v = r.get(c)
@@ -155,8 +170,20 @@ def read_arm_costs(path: str | Path) -> dict[str, dict[str, float]]:
                 vals[c] = float(positive(v, c, allow_zero=c == "seconds_per_frame"))
             except InputError as exc:
                 raise InputError(str(exc), path, f"row {i}") from exc
-        out[str(r["arm"])] = vals
-    return out
+        out[arm], rows[arm] = vals, i
+    return GivenCosts(out, path, rows)
+
+
+def check_given_costs(costs: dict | None, present: list[str]) -> None:
+    """Every arm of the given costs is an arm of the results (a misspelt name would be
+    ignored): else an error naming the costs file and the row."""
+    unknown = [a for a in (costs or {}) if a not in set(present)]
+    if unknown:
+        a = unknown[0]
+        path = getattr(costs, "path", "costs")
+        row = getattr(costs, "rows", {}).get(a)
+        raise InputError(f"arm {a!r} is not an arm of the training results "
+                         f"({', '.join(present)})", path, None if row is None else f"row {row}")
 
 
 def _measured_seconds(results: pd.DataFrame) -> pd.Series:
@@ -290,6 +317,7 @@ def arm_costs(train_results: pd.DataFrame, train_frames: pd.DataFrame, cameras: 
     missing = sorted(set(arms) - set(present))
     if missing:
         raise InputError(f"arms {missing} have no row in the training results", source)
+    check_given_costs(costs, present)
     comp = arm_compute(train_results, cameras, costs, require, arms)
     lay = training_layout(train_results, train_frames, arms, conf, logs, source)
     E = lay.errors

@@ -28,9 +28,12 @@ microseconds), is refused with it; a half-life in traverses needs no times.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import re
 import shutil
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -41,11 +44,19 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from ..data.frames import read_frames, sorted_with_ground_truth
-from ..data.results import GPNP, read_results
+from ..data.results import is_multi_camera, read_results
 from ..errors import InputError
 from ..utils.fileio import read_json, write_json
 from .cost import expected_cost
-from .places import PlaceConfig, Places, Route, Segmentation, make_places, read_logs
+from .places import (
+    PlaceConfig,
+    Places,
+    Route,
+    Segmentation,
+    make_places,
+    make_segmentation,
+    read_logs,
+)
 from .table import (
     Selection,
     SelectionConfig,
@@ -148,7 +159,8 @@ def arm_matrices(results: pd.DataFrame, timestamps: np.ndarray, arms: list[str],
 def content_key(results: pd.DataFrame, frames: pd.DataFrame) -> str:
     """A digest of what the store keeps of a traverse: each single-camera row's timestamp,
     camera and translation error, and each frame's timestamp and ground-truth position."""
-    r = results[results["camera"] != GPNP].sort_values(["timestamp", "camera"], kind="stable")
+    single = ~results["camera"].astype(str).map(is_multi_camera).to_numpy(bool)
+    r = results[single].sort_values(["timestamp", "camera"], kind="stable")
     f = frames.sort_values("timestamp", kind="stable")
     h = hashlib.sha256()
     h.update(r["timestamp"].to_numpy(np.int64).tobytes())
@@ -265,23 +277,96 @@ def update_store(
         traverse_id = names[0]
     tid = _check_name(traverse_id, "traverse id")
     key = content_key(res, fr)
-    mpath = _manifest_path(store, route)
-    man = read_json(mpath, "store manifest") if mpath.exists() else None
-    arms_here = sorted(set(res["camera"].astype(str)) - {GPNP})
+    arms_here = sorted(c for c in set(res["camera"].astype(str)) if not is_multi_camera(c))
     if not arms_here:
         raise InputError("the results contain no single-camera rows", src)
-    if man is not None:
-        old = man["traverses"].get(tid)
-        if old is not None and old["content"] == key:
-            return UpdateReport(store, route, tid, "unchanged", key, len(fr), old["n_frames_on_route"],
-                                old["n_rows"], [], False, False)
-        if old is not None:
-            raise InputError(f"traverse {tid!r} is already in the store with other content "
-                             f"({old['content']}, given {key}): give it another traverse id", src)
-        same = [t for t, v in man["traverses"].items() if v["content"] == key]
-        if same:
-            raise InputError(f"this traverse is already in the store as {same[0]!r}", src)
-    return _fold(store, route, tid, key, res, fr, man, arms_here, selection_conf, logs, src)
+    with route_lock(store, route):
+        mpath = _manifest_path(store, route)
+        man = load_manifest(mpath, route) if mpath.exists() else None
+        if man is not None:
+            old = man["traverses"].get(tid)
+            if old is not None and old["content"] == key and _partition_ok(store, route, tid):
+                return UpdateReport(store, route, tid, "unchanged", key, len(fr),
+                                    old["n_frames_on_route"], old["n_rows"], [], False, False)
+            if old is not None and old["content"] != key:
+                raise InputError(f"traverse {tid!r} is already in the store with other content "
+                                 f"({old['content']}, given {key}): another drive needs its own "
+                                 "--traverse-id; this drive localized again cannot be folded a "
+                                 "second time (its samples would count twice): fold it into a "
+                                 "new --store or --route", src)
+            same = [t for t, v in man["traverses"].items() if v["content"] == key and t != tid]
+            if same:
+                raise InputError(f"this traverse is already in the store as {same[0]!r}", src)
+        return _fold(store, route, tid, key, res, fr, man, arms_here, selection_conf, logs, src)
+
+
+@contextmanager
+def route_lock(store: Path, route: str) -> Iterator[None]:
+    """An exclusive lock on ``route=<R>/.lock`` (created), held while a traverse is folded in:
+    concurrent updates of one route run one after another."""
+    root = store / f"route={route}"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fh = open(root / ".lock", "a+b")
+    except OSError as exc:
+        raise InputError(f"cannot lock the store's route ({exc.strerror or exc})", root) from exc
+    with fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def _partition_file(store: Path, route: str, tid: str) -> Path:
+    return store / f"route={route}" / f"traverse={tid}" / "part-0.parquet"
+
+
+def _partition_ok(store: Path, route: str, tid: str) -> bool:
+    """Whether the partition of traverse ``tid`` is on disk with a readable parquet footer."""
+    try:
+        pq.read_metadata(_partition_file(store, route, tid))
+    except (pa.ArrowException, OSError):
+        return False
+    return True
+
+
+def _damaged(tid: str, reason: str, root: Path) -> InputError:
+    return InputError(f"damaged partition of traverse {tid!r} ({reason}): fold it again with "
+                      "placecam update", root)
+
+
+def check_partitions(store: Path, route: str, tids: Iterable[str]) -> None:
+    """Every partition the manifest names is on disk and its parquet footer reads; else an
+    error naming the traverse and the reason."""
+    root = store / f"route={route}"
+    for t in tids:
+        f = _partition_file(store, route, t)
+        if not f.is_file():
+            raise _damaged(t, f"{f.relative_to(root)} is missing", root)
+        try:
+            pq.read_metadata(f)
+        except (pa.ArrowException, OSError) as exc:
+            raise _damaged(t, _reason(exc), root) from exc
+
+
+def _check_later_logs(man: dict, logs: str | Path, path: Path) -> None:
+    """``--logs`` given for a later traverse: its slices must be the store's (fixed by the
+    first traverse); other slices, or a file that does not read, are an error."""
+    route, _, _, pconf = _store_route(man)
+    got = make_segmentation(route.length_m, read_logs(logs), pconf.slice_m).slices
+    have = pd.DataFrame(man["slices"])
+    same = list(got.columns) == list(have.columns) and len(got) == len(have)
+    if same:
+        try:
+            pd.testing.assert_frame_equal(got.reset_index(drop=True), have, check_dtype=False,
+                                          check_exact=False, rtol=1e-9)
+        except AssertionError:
+            same = False
+    if not same:
+        raise InputError("these logs cut other slices than the store's (they are fixed by the "
+                         f"route's first traverse, {path}): leave --logs out, or fold into "
+                         "another --route", logs)
 
 
 def _fold(store, route, tid, key, res, fr, man, arms_here, conf, logs, src) -> UpdateReport:
@@ -294,6 +379,8 @@ def _fold(store, route, tid, key, res, fr, man, arms_here, conf, logs, src) -> U
         arms = arms_here
     else:
         _check_places(man, conf, _manifest_path(store, route))
+        if logs is not None:
+            _check_later_logs(man, logs, _manifest_path(store, route))
         arms = sorted(set(man["arms"]) | set(arms_here))
         E, ts, s, n_on = _later_traverse(res, fr, man, arms, src)
     _, places, seg, _ = _store_route(man)
@@ -312,7 +399,7 @@ def _fold(store, route, tid, key, res, fr, man, arms_here, conf, logs, src) -> U
                    row_group_size=1024)
     shutil.rmtree(part, ignore_errors=True)
     tmp.rename(part)
-    newest = max((v["last_us"] for v in man["traverses"].values()), default=None)
+    newest = max((v["last_us"] for t, v in man["traverses"].items() if t != tid), default=None)
     new_arms = [a for a in arms if a not in man["arms"]]
     man["arms"] = arms
     man["traverses"][tid] = {"content": key, "first_us": int(ts.min()), "last_us": int(ts.max()),
@@ -466,6 +553,9 @@ def select_from_store(
     ``min_samples`` apply; its places must be the store's (or the default)."""
     store = Path(store)
     man = _read_manifest(store, route)
+    if not man["traverses"]:
+        raise InputError("the store manifest names no traverse: fold one in with "
+                         "`placecam update`", _manifest_path(store, man["route"]))
     recency = Recency(half_life_days, half_life_traverses)
     if recency.half_life_days is not None:
         check_day_weighting({t: v["first_us"] for t, v in man["traverses"].items()},
@@ -486,19 +576,41 @@ def select_from_store(
         return recency.weights(age_traverses=ages[np.nan_to_num(ex).astype(np.int64)])
 
     root = store / f"route={man['route']}"
-    files = [str(root / f"traverse={t}" / "part-0.parquet") for t in order]
-    dset = ds.dataset(files, format="parquet", partitioning=ds.partitioning(
-        pa.schema([("traverse", pa.string())]), flavor="hive"), partition_base_dir=str(root))
+    check_partitions(store, man["route"], order)
+    files = [str(_partition_file(store, man["route"], t)) for t in order]
     arms = list(man["arms"])
     args = (arms, order, conf, weighting, extra)
-    pc_, pn = _costs(dset, PLACE, places.n, block_places, *args)
-    n_sl = len(seg.slices)
-    sc, sn = _costs(dset, SLICE, n_sl, n_sl, *args)
-    rc, rn = _costs(dset, ROUTE, 1, 1, *args)
+    try:
+        dset = ds.dataset(files, format="parquet", partitioning=ds.partitioning(
+            pa.schema([("traverse", pa.string())]), flavor="hive"), partition_base_dir=str(root))
+        pc_, pn = _costs(dset, PLACE, places.n, block_places, *args)
+        n_sl = len(seg.slices)
+        sc, sn = _costs(dset, SLICE, n_sl, n_sl, *args)
+        rc, rn = _costs(dset, ROUTE, 1, 1, *args)
+    except (pa.ArrowException, OSError) as exc:
+        raise _scan_error(store, man["route"], list(order), exc) from exc
     sel = choose_selection(arms, places, seg, conf, pc_, pn, sc, sn, rc[0], rn[0])
     if out is not None:
         sel.save(out)
     return sel
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _scan_error(store: Path, route: str, tids: list[str], exc: BaseException) -> InputError:
+    """The error of a partition that failed while it was read: the first traverse whose
+    partition does not read in full, with the reader's reason."""
+    root = store / f"route={route}"
+    for t in tids:
+        try:
+            pq.read_table(_partition_file(store, route, t))
+        except (pa.ArrowException, OSError) as e:
+            return _damaged(t, _reason(e), root)
+    return InputError(f"a partition of the store does not read ({_reason(exc)}): fold its "
+                      "traverse again with placecam update", root)
 
 
 def _read_manifest(store: Path, route: str | None) -> dict:
@@ -512,7 +624,51 @@ def _read_manifest(store: Path, route: str | None) -> dict:
         route = routes[0]
     if route not in routes:
         raise InputError(f"the store has no route {route!r} (it has {', '.join(routes)})", store)
-    man = read_json(_manifest_path(store, route), "store manifest")
-    if man.get("format") != FORMAT:
-        raise InputError(f"not a {FORMAT} manifest", _manifest_path(store, route))
+    return load_manifest(_manifest_path(store, route), route)
+
+
+_KEYS = {"format": str, "route": str, "places": dict, "route_xyz": list, "route_s": list,
+         "slices": list, "arms": list, "traverses": dict}
+_TRAVERSE_KEYS = {"content": str, "first_us": int, "last_us": int, "n_frames_on_route": int,
+                  "n_rows": int}
+
+
+def _kind(v) -> str:
+    return type(v).__name__
+
+
+def load_manifest(path: Path, route: str) -> dict:
+    """The manifest of a store's route (``update`` and ``select`` both read it through this):
+    its format string, required keys and their types checked, an error naming the file."""
+    man = read_json(path, "store manifest")
+    if not isinstance(man, dict) or man.get("format") != FORMAT:
+        got = man.get("format") if isinstance(man, dict) else _kind(man)
+        raise InputError(f"not a {FORMAT} manifest (format {got!r})", path)
+    for k, t in _KEYS.items():
+        if k not in man:
+            raise InputError(f"the store manifest has no {k!r}", path)
+        if not isinstance(man[k], t):
+            raise InputError(f"the store manifest's {k!r} must be of type {t.__name__}, got "
+                             f"{_kind(man[k])}", path)
+    if man["route"] != route:
+        raise InputError(f"the store manifest names route {man['route']!r}, but it is the "
+                         f"manifest of route {route!r}", path)
+    if not all(isinstance(a, str) for a in man["arms"]):
+        raise InputError("the store manifest's 'arms' must be a list of names", path)
+    if not all(isinstance(r, dict) for r in man["slices"]):
+        raise InputError("the store manifest's 'slices' must be a list of objects", path)
+    for tid, v in man["traverses"].items():
+        if not isinstance(v, dict):
+            raise InputError(f"the store manifest's traverse {tid!r} must be an object, got "
+                             f"{_kind(v)}", path)
+        for k, t in _TRAVERSE_KEYS.items():
+            if not isinstance(v.get(k), t) or isinstance(v.get(k), bool):
+                raise InputError(f"the store manifest's traverse {tid!r} needs {k!r} (of type "
+                                 f"{t.__name__}), got {_kind(v.get(k)) if k in v else 'none'}",
+                                 path)
+    try:
+        PlaceConfig(**man["places"])
+    except (TypeError, ValueError, InputError) as exc:
+        raise InputError(f"the store manifest's 'places' are not a place configuration "
+                         f"({exc})", path) from exc
     return man

@@ -74,16 +74,21 @@ class Selection:
 
     def to_json_dict(self) -> dict:
         t = self.table
+        # by column: an arm's name need not be an identifier (FL.kp1024, gpnp-FL-SL)
+        cost = {c: t[f"cost_{c}"].to_numpy(float) for c in self.cameras}
+        count = {c: t[f"n_samples_{c}"].to_numpy() for c in self.cameras}
         places = [
             {
                 "place_id": int(r.place_id), "s_start_m": float(r.s_start_m), "s_end_m": float(r.s_end_m),
                 "centre_xyz": [float(r.centre_x), float(r.centre_y), float(r.centre_z)],
                 "slice_id": int(r.slice_id), "chosen_camera": str(r.chosen_camera),
                 "fallback": bool(r.fallback),
-                "cost": {c: _finite_or_none(getattr(r, f"cost_{c}")) for c in self.cameras},
-                "n_samples": {c: int(getattr(r, f"n_samples_{c}")) for c in self.cameras},
+                "cost": {c: _finite_or_none(cost[c][i]) for c in self.cameras},
+                "n_samples": {c: int(count[c][i]) for c in self.cameras},
             }
-            for r in t.itertuples(index=False)
+            for i, r in enumerate(t[["place_id", "s_start_m", "s_end_m", "centre_x", "centre_y",
+                                     "centre_z", "slice_id", "chosen_camera", "fallback"]]
+                                  .itertuples(index=False))
         ]
         slices = self.segmentation.slices.assign(
             static_camera=[self.static_by_slice[int(i)] for i in self.segmentation.slices["slice_id"]]
@@ -103,8 +108,9 @@ class Selection:
     def save(self, out_dir: str | Path) -> tuple[Path, Path]:
         """Write ``selection.parquet`` and ``selection.json`` into ``out_dir`` (atomically)."""
         out_dir = Path(out_dir)
+        doc = self.to_json_dict()  # before either file: no parquet beside a stale JSON
         pq = write_table(self.table, out_dir / "selection.parquet")
-        js = write_json(out_dir / "selection.json", self.to_json_dict())
+        js = write_json(out_dir / "selection.json", doc)
         return pq, js
 
 

@@ -56,6 +56,31 @@ class ExecutorSpec:
     workers: int = 1
 
 
+def check_scheduler_address(address) -> str:
+    """``address`` when it is a Dask scheduler's address another process can reach: a known
+    scheme (tcp, tls, ws, wss, ucx; not inproc) and a host and a port 1-65535; else an
+    ``InputError`` naming the ``scheduler`` option."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+    from distributed.comm.registry import get_backend
+
+    if not isinstance(address, str) or "://" not in address:
+        raise InputError(f"must be an address like tcp://host:8786, got {address!r}",
+                         "scheduler")
+    try:
+        scheme, loc = parse_address(address)
+        get_backend(scheme)
+        if scheme == "inproc":
+            raise ValueError("an inproc address is reachable only from its own process")
+        host, port = parse_host_port(loc)
+        if not host or not 1 <= int(port) <= 65535:
+            raise ValueError("it needs a host and a port 1-65535")
+    except ValueError as exc:
+        raise InputError(f"not a Dask scheduler address like tcp://host:8786, got "
+                         f"{address!r}: {exc}", "scheduler") from exc
+    return address
+
+
 def executor_spec(executor: str | None = None, scheduler: str | None = None,
                   workers: int = 1) -> ExecutorSpec:
     """A checked :class:`ExecutorSpec` (None: local); an ``InputError`` names the option."""
@@ -65,9 +90,7 @@ def executor_spec(executor: str | None = None, scheduler: str | None = None,
     if scheduler is not None:
         if kind != "dask":
             raise InputError("a scheduler address needs executor = 'dask'", "scheduler")
-        if not isinstance(scheduler, str) or "://" not in scheduler:
-            raise InputError(f"must be an address like tcp://host:8786, got {scheduler!r}",
-                             "scheduler")
+        check_scheduler_address(scheduler)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise InputError(f"must be a positive integer, got {workers!r}", "workers")
     return ExecutorSpec(kind, scheduler, workers)
@@ -261,7 +284,7 @@ def _connect(spec: ExecutorSpec, env: dict[str, str]):
     if spec.scheduler is not None:
         try:
             return Client(spec.scheduler, timeout="10s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"cannot reach the Dask scheduler: {exc}",
                              f"scheduler {spec.scheduler}") from exc
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
