@@ -91,3 +91,19 @@ def test_a_frames_table_with_prior_x_y_and_no_height_places_every_frame(setup, t
     ev = evaluate(q, read_frames(path), sel)
     assert (ev.per_frame["place_id"] >= 0).all()
     assert _recall(ev, "dynamic") == pytest.approx(42.29, abs=0.01)
+
+
+def test_the_report_names_the_frames_without_a_place(setup, tmp_path):
+    from placecam.report.html import _prior_note
+
+    q, qf, sel = setup
+    qf = qf.copy()
+    qf.loc[qf.index[:20], ["prior_x", "prior_y"]] = np.nan
+    ev = evaluate(q, qf, sel)
+    (tmp_path / "eval" / "query").mkdir(parents=True)
+    (tmp_path / "results").mkdir()
+    ev.per_frame.to_parquet(tmp_path / "eval" / "query" / "per_frame.parquet")
+    q.to_parquet(tmp_path / "results" / "query.parquet")
+    note = _prior_note(tmp_path, ["query"], "query")
+    assert ('<p class="note oracle">Frames without a place: 20 of 201 (10.0 %), their prior '
+            "missing or off the route") in note

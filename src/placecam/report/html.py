@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..evaluate import Evaluation, threshold_label
+from ..evaluate import Evaluation, threshold_label, unplaced_note
 from ..selection.policies import POLICY_NAMES
 from ..selection.table import Selection
 from ..utils.fileio import write_text
@@ -160,6 +160,11 @@ def _prior_note(exp: Path, names: list[str], main: str) -> str:
         warn = " (ground-truth positions: no vehicle has them)" if "oracle" in kinds else ""
         parts.append(f"<span{cls}>{html.escape(name)}: {html.escape(text)}{warn}</span>")
     out = f'<p class="note">Coarse prior: {"; ".join(parts)}.</p>' if parts else ""
+    pf = exp / "eval" / main / "per_frame.parquet"
+    unplaced = unplaced_note(pd.read_parquet(pf, columns=["timestamp", "on_route", "place_id"])) \
+        if pf.exists() else None
+    if unplaced:
+        out += f'<p class="note oracle">{html.escape(unplaced)}</p>'
     rec = exp / "eval" / main / "retrieval.csv"
     if rec.exists():
         out += ("<details><summary>Retrieval recall of the prior (a map image within 10 m / "
