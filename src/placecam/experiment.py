@@ -323,7 +323,7 @@ def _save_evaluation(x: _Experiment, t: str) -> None:
     ``retrieval.csv`` without a prior table: an earlier one is removed)."""
     from .localization.priors import retrieval_recall_table, save_retrieval_recall
 
-    recall = retrieval_recall_table(x.results[t])  # a stale prior table fails before writing
+    recall = retrieval_recall_table(x.results[t], x.results_table(t))  # stale: fails first
     x.evaluation(t).save(x.exp / "eval" / t)
     save_retrieval_recall(recall, x.exp / "eval" / t)
 

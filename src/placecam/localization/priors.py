@@ -295,12 +295,6 @@ def save_retrieval_recall(recall: pd.DataFrame | None, out_dir: Path) -> Path | 
     return write_table(recall, out)
 
 
-def write_retrieval_recall(results: Path, out_dir: Path) -> Path | None:
-    """``out_dir/retrieval.csv``: :func:`retrieval_recall_table` of ``results``, saved by
-    :func:`save_retrieval_recall` (None, and no retrieval.csv, without a prior table)."""
-    return save_retrieval_recall(retrieval_recall_table(Path(results)), Path(out_dir))
-
-
 # ---------------------------------------------------------------------------------------------
 # The image-based priors: each returns, per frame and camera, candidate rows and their scores.
 

@@ -322,13 +322,22 @@ def _partition_file(store: Path, route: str, tid: str) -> Path:
     return store / f"route={route}" / f"traverse={tid}" / "part-0.parquet"
 
 
+def _partition_problem(store: Path, route: str, tid: str) -> str | None:
+    """Why the partition of traverse ``tid`` does not read (missing, or its parquet footer
+    does not read); None when it does."""
+    f = _partition_file(store, route, tid)
+    if not f.is_file():
+        return f"{f.relative_to(store / f'route={route}')} is missing"
+    try:
+        pq.read_metadata(f)
+    except (pa.ArrowException, OSError) as exc:
+        return _reason(exc)
+    return None
+
+
 def _partition_ok(store: Path, route: str, tid: str) -> bool:
     """Whether the partition of traverse ``tid`` is on disk with a readable parquet footer."""
-    try:
-        pq.read_metadata(_partition_file(store, route, tid))
-    except (pa.ArrowException, OSError):
-        return False
-    return True
+    return _partition_problem(store, route, tid) is None
 
 
 def _damaged(tid: str, reason: str, root: Path) -> InputError:
@@ -339,15 +348,10 @@ def _damaged(tid: str, reason: str, root: Path) -> InputError:
 def check_partitions(store: Path, route: str, tids: Iterable[str]) -> None:
     """Every partition the manifest names is on disk and its parquet footer reads; else an
     error naming the traverse and the reason."""
-    root = store / f"route={route}"
     for t in tids:
-        f = _partition_file(store, route, t)
-        if not f.is_file():
-            raise _damaged(t, f"{f.relative_to(root)} is missing", root)
-        try:
-            pq.read_metadata(f)
-        except (pa.ArrowException, OSError) as exc:
-            raise _damaged(t, _reason(exc), root) from exc
+        why = _partition_problem(store, route, t)
+        if why is not None:
+            raise _damaged(t, why, store / f"route={route}")
 
 
 def _check_later_logs(man: dict, logs: str | Path, path: Path) -> None:
