@@ -20,5 +20,6 @@ def test_the_demo_gives_its_stored_summary(tmp_path):
     run_experiment(conf, tmp_path / "demo", echo=lambda s: None)
     got = output_summary(tmp_path / "demo")
     assert summary_mismatches(got, json.loads(SUMMARY.read_text())) == {}
-    assert got["eval/query/dynamic/.25m/2deg/recall"] == pytest.approx(69.2, abs=2.0)
-    assert got["eval/query/static/.25m/2deg/recall"] == pytest.approx(65.8, abs=2.0)
+    # docs/demo.md's Table I: the per-place camera 5 points above the static one at 0.25 m
+    assert got["eval/query/dynamic/.25m/2deg/recall"] == pytest.approx(78.0, abs=2.0)
+    assert got["eval/query/static/.25m/2deg/recall"] == pytest.approx(73.0, abs=2.0)

@@ -53,8 +53,8 @@ def tiny(tmp_path_factory) -> Path:
 # ---------------------------------------------------------------- scenarios, plans (no pixels)
 def test_scenarios_have_the_documented_extent():
     assert 100 <= SCENARIOS["tiny"].length_m <= 130
-    # the demo: the paper's route, rendered only over five 100 m stretches
-    assert SCENARIOS["demo"].road_m == 500 and SCENARIOS["demo"].logs == SCENARIOS["paper"].logs
+    # the demo: the paper's route, rendered only over six 100 m stretches
+    assert SCENARIOS["demo"].road_m == 600 and SCENARIOS["demo"].logs == SCENARIOS["paper"].logs
     paper = SCENARIOS["paper"]
     assert [e for _, e, _ in paper.logs] == [
         "highway",

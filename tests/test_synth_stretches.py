@@ -4,16 +4,32 @@ training route's 100 m slices hold every query frame of the stretches."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pandas as pd
 import pytest
 
 from placecam.data.kapture_io import read_traverse
 from placecam.selection.places import Route, make_segmentation, read_logs
 from placecam.synth import SCENARIOS, generate
-from placecam.synth.render_frames import FrameRenderer, RenderSetup
+from placecam.synth.mesh import GROUND_CHUNK
+from placecam.synth.render_frames import FrameRenderer, RenderSetup, drawn_route_chunks
 from placecam.synth.rig import CAMERA_NAMES, make_rig
-from placecam.synth.scenarios import DEMO_STRETCHES, ENV_ORDER, representative_stretch
+from placecam.synth.scenarios import DEMO_STRETCH_COUNT, DEMO_STRETCHES, ENV_ORDER
+from placecam.synth.stretch_rules import (
+    candidate_starts,
+    dropout_intervals,
+    recall_matched_stretches,
+    representative_stretch,
+)
 from placecam.synth.writer import EPOCH, STRETCH_MAP_MARGIN_M, build, kept_frames
+
+DATA = Path(__file__).parent / "data"
+CAMS = list(CAMERA_NAMES)
+# the chosen windows' largest difference from their log, over the four cameras (paper run's
+# query drive, percentage points)
+WORST_POINTS = {"highway": 2.9, "airport": 6.5, "urban": 6.2, "university": 9.6, "suburban": 4.0}
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +42,7 @@ def paper():
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory, paper):
     """The demo generated with three query frames rendered (the first frame of the first
-    stretch, one of the third, the last of the fifth) and one mapping frame in the map's
+    stretch, one of the third, the last of the last) and one mapping frame in the map's
     margin before the second stretch; its training traverse written, unrendered."""
     _, p, keep = paper
     sc = SCENARIOS["demo"]
@@ -42,35 +58,61 @@ def demo(tmp_path_factory, paper):
     return out, frames
 
 
-def test_the_demo_is_the_paper_scenario_at_360x270_over_500_m_of_stretches():
+def test_the_demo_is_the_paper_scenario_at_360x270_over_600_m_of_stretches():
     demo, paper = SCENARIOS["demo"], SCENARIOS["paper"]
     assert demo.logs == paper.logs and demo.layout == paper.layout
     assert demo.size == paper.size == (360, 270)
     assert demo.timegap_range == paper.timegap_range
-    assert demo.road_m == 500.0 and demo.slice_m == 100.0
+    assert demo.road_m == 600.0 and demo.slice_m == 100.0
     assert demo.stretches == DEMO_STRETCHES
 
 
-def test_the_stretches_are_each_logs_window_with_the_roadside_nearest_the_whole_logs(paper):
-    """The rule that fixed DEMO_STRETCHES, from the world's layout and the drives' GNSS
-    dropouts alone: it gives them again, one per environment, the highway's within the
-    time-gap query's kilometre."""
+def test_the_calibration_stretches_are_each_logs_200_m_window_with_the_roadside_nearest_the_whole_logs(paper):
+    """The layout rule that fixed the calibration study's stretches, from the world's layout
+    and the drives' GNSS dropouts alone: it gives them again, one per environment, the
+    highway's within the time-gap query's kilometre."""
     world, p, _ = paper
-    sc = SCENARIOS["demo"]
-    blocked = []  # no stretch may end inside a dropout of a drive whose prior is bridged
-    for name in ("training", "query", "query_timegap"):
-        for d in p[name].dropouts:
-            i = int(np.argmin(np.abs(p[name].s - d["s_m"])))
-            j = min(i + d["frames"] - 1, len(p[name].s) - 1)
-            blocked.append((p[name].s[i] - 1.0, p[name].s[j] + 1.0))
+    sc = SCENARIOS["paper_stretches"]
+    blocked = dropout_intervals(p)  # no stretch may end inside a dropout of a bridged prior
     got = tuple(
-        representative_stretch(world.segments, (lg.s0, lg.s1), 100.0,
+        representative_stretch(world.segments, (lg.s0, lg.s1), 200.0,
                                sc.timegap_range if lg.env == "highway" else None, blocked)
         for lg in world.logs
     )
-    assert got == DEMO_STRETCHES
+    assert got == sc.stretches
     assert [world.log_at(0.5 * (a + b)).env for a, b in got] == list(ENV_ORDER)
     assert sc.timegap_range[0] <= got[0][0] and got[0][1] <= sc.timegap_range[1]
+
+
+def test_the_demo_stretches_are_the_windows_whose_query_recall_is_nearest_each_logs(paper):
+    """The rule that fixed DEMO_STRETCHES, from a full paper run's single-camera recall
+    (tests/data/paper_windows.csv, written by benchmarks/demo_stretches.py): every candidate
+    window of every log is in the table, and the windows (two on the highway, the first in the
+    time-gap query's kilometre) whose four cameras' mean query recall is nearest the whole
+    log's (L-inf) are the demo's stretches, each camera within 10 points of its log."""
+    world, p, _ = paper
+    demo = SCENARIOS["demo"]
+    table = pd.read_csv(DATA / "paper_windows.csv")
+    table = table[table["drive"] == "query"]
+    blocked = dropout_intervals(p)
+    got = []
+    for lg in world.logs:
+        t = table[table["log"] == lg.name]
+        cand, whole = t[t["window"] == "candidate"], t[t["window"] == "log"]
+        assert len(whole) == 1 and (whole["start_m"].iloc[0], whole["end_m"].iloc[0]) == (lg.s0, lg.s1)
+        starts = cand["start_m"].to_numpy()
+        np.testing.assert_array_equal(starts, candidate_starts((lg.s0, lg.s1), 100.0, None, blocked))
+        rec, log_rec = cand[CAMS].to_numpy(), whole[CAMS].to_numpy()[0]
+        windows = recall_matched_stretches(
+            starts, rec, log_rec, 100.0, count=DEMO_STRETCH_COUNT.get(lg.env, 1),
+            first_within=demo.timegap_range if lg.env == "highway" else None)
+        mean = rec[np.isin(starts, [a for a, _ in windows])].mean(axis=0)
+        assert np.abs(mean - log_rec).max() <= WORST_POINTS[lg.env] + 0.05  # to 0.1 point
+        got += windows
+    assert tuple(got) == DEMO_STRETCHES
+    assert [world.log_at(0.5 * (a + b)).env for a, b in got] == [
+        "highway", "highway", "airport", "urban", "university", "suburban"]
+    assert demo.timegap_range[0] <= got[0][0] and got[0][1] <= demo.timegap_range[1]
 
 
 def test_only_the_frames_in_the_stretches_are_kept_the_mapping_drive_with_its_margin(paper):
@@ -83,10 +125,10 @@ def test_only_the_frames_in_the_stretches_are_kept_the_mapping_drive_with_its_ma
         for a, b in sc.stretches:
             inside |= (s >= a - m) & (s <= b + m)
         assert np.array_equal(idx, np.flatnonzero(inside)), name
-    # about one frame a metre: 500 (training, query), 500 + 5 x 2 x 10 m (mapping), and the
-    # time-gap query over the highway's stretch only (its kilometre, 0..1000 m)
+    # about one frame a metre: 600 (training, query), 600 + 6 x 2 x 10 m (mapping), and the
+    # time-gap query over the highway's first stretch only (its kilometre, 0..1000 m)
     assert [len(keep[n]) for n in ("mapping", "training", "query", "query_timegap")] == [
-        600, 500, 500, 100]
+        720, 600, 600, 100]
 
 
 def test_stretch_frames_have_the_paper_routes_poses_priors_and_image_bytes(demo, paper, tmp_path):
@@ -117,16 +159,34 @@ def test_stretch_frames_have_the_paper_routes_poses_priors_and_image_bytes(demo,
         renderer.release()
 
 
+def test_the_demo_builds_the_paper_worlds_mesh_only_where_its_frames_look(paper):
+    """The demo's renderers build the world's mesh only in the route chunks its frames draw
+    (a third of the paper route's), each chunk the same triangles in the same order as the
+    whole world's, so its images are the paper's (the test above)."""
+    world, p, keep = paper
+    chunks = drawn_route_chunks(p, keep)
+    assert 180 <= len(chunks) <= 220  # 199 of 537: six stretches, 120 m behind to 450 m ahead
+    for epoch in ("2017", "2022"):
+        for whole, part in zip(world.mesh(epoch), world.mesh(epoch, chunks), strict=True):
+            (v1, ids1, s1), (v2, ids2, s2) = whole, part
+            kept = np.isin(ids1, sorted(chunks)) | (ids1 >= GROUND_CHUNK)
+            np.testing.assert_array_equal(ids2, ids1[kept])
+            for k in np.flatnonzero(kept)[::7]:
+                j = int(np.searchsorted(ids2, ids1[k]))
+                np.testing.assert_array_equal(v2[s2[j]:s2[j + 1]], v1[s1[k]:s1[k + 1]])
+
+
 def test_every_query_frame_lies_in_a_100_m_slice_of_its_stretch(demo):
     out, _ = demo
     logs = read_logs(out / "logs.csv")
-    assert list(logs["env"]) == ["highway", "airport", "urban", "university", "suburban"]
+    assert list(logs["env"]) == ["highway", "highway", "airport", "urban", "university",
+                                 "suburban"]
     train = read_traverse(out / "training")
     route = Route(train.frame_positions())
     seg = make_segmentation(route.length_m, logs, 100.0)
     lengths = (seg.slices["s_end_m"] - seg.slices["s_start_m"]).to_numpy()
-    assert len(seg.slices) == 5 and np.all((lengths > 99.0) & (lengths < 103.0))
-    # between two stretches the route jumps straight across the 0.8-3 km of road not drawn
+    assert len(seg.slices) == 6 and np.all((lengths > 99.0) & (lengths < 103.0))
+    # between two stretches the route jumps straight across the 0.4-3 km of road not drawn
     gaps = seg.slices["s_start_m"].to_numpy()[1:] - seg.slices["s_end_m"].to_numpy()[:-1]
     road = np.array([b[0] - a[1] for a, b in zip(DEMO_STRETCHES[:-1], DEMO_STRETCHES[1:])])
     assert np.all((gaps > 0.9 * road) & (gaps < road))
@@ -134,4 +194,4 @@ def test_every_query_frame_lies_in_a_100_m_slice_of_its_stretch(demo):
     s, d = route.project(query.frame_positions())
     sl = seg.slice_of(s)
     assert np.all(sl >= 0) and np.all(d < 4.0)
-    assert np.abs(np.bincount(sl, minlength=5) - 100).max() <= 1
+    assert np.abs(np.bincount(sl, minlength=6) - 100).max() <= 1

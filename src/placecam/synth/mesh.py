@@ -26,16 +26,26 @@ GROUND_CHUNK = 10**9  # chunk id of the ground plane under everything: always dr
 
 
 class MeshBuilder:
-    """Collects quads per chunk index; ``build`` returns one vertex array sorted by chunk."""
+    """Collects quads per chunk index; ``build`` returns one vertex array sorted by chunk.
 
-    def __init__(self, chunk_m: float, s_min: float):
+    ``chunks``: build only these chunks (the ground plane's always); a quad of another one is
+    dropped before any of its geometry is computed. A kept chunk holds exactly the quads, in
+    the same order, that it holds without ``chunks``.
+    """
+
+    def __init__(self, chunk_m: float, s_min: float, chunks: frozenset[int] | None = None):
         self.chunk_m = chunk_m
         self.s_min = s_min
+        self.chunks = chunks
         self.parts: dict[int, list[np.ndarray]] = {}
         self.alpha_parts: dict[int, list[np.ndarray]] = {}  # alpha-tested (drawn after the opaque)
 
     def chunk_of(self, s: float) -> int:
         return int((s - self.s_min) // self.chunk_m)
+
+    def keeps(self, s: float) -> bool:
+        """Whether quads at route position ``s`` are built (see ``chunks``)."""
+        return self.chunks is None or self.chunk_of(s) in self.chunks
 
     def quad(
         self,
@@ -49,6 +59,8 @@ class MeshBuilder:
         normal=None,
     ) -> None:
         """Corners [4 x 3] counter-clockwise seen from the front: bl, br, tr, tl."""
+        if not self.keeps(s):
+            return
         c = np.asarray(corners, np.float64)
         if normal is None:
             normal = np.cross(c[1] - c[0], c[3] - c[0])
@@ -86,6 +98,8 @@ class MeshBuilder:
 
         The outward normal is cross(b - a, up); u runs along a->b, v up, in layer repeats.
         """
+        if not self.keeps(s):
+            return
         a = np.asarray(a, np.float64)
         b = np.asarray(b, np.float64)
         su, sv = LAYERS[layer]
@@ -125,6 +139,8 @@ class MeshBuilder:
         """A flat board (a sign, a billboard) from a to b (xy), ``thickness`` m deep: ``layer``
         on the front, seen with a on the viewer's left; plain paint on the back and the four
         edges, so no two faces share a plane."""
+        if not self.keeps(s):
+            return
         a = np.asarray(a, np.float64)
         b = np.asarray(b, np.float64)
         length, n2 = _span(a, b)  # n2: the front's outward normal
@@ -143,6 +159,8 @@ class MeshBuilder:
 
     def ground(self, s, pts, layer, z=0.0, tint=(1, 1, 1), grime=0.0, uv_scale=None, mat=0.0):
         """Horizontal quad from 4 xy points (counter-clockwise from above), UV = world xy."""
+        if not self.keeps(s):
+            return
         su, sv = uv_scale or LAYERS[layer]
         p = np.asarray(pts, np.float64)
         corners = np.c_[p, np.full(4, z)]
@@ -167,6 +185,8 @@ class MeshBuilder:
         mat=0.0,
     ):
         """An oriented box: footprint centred at centre_xy, long axis along ``heading``."""
+        if not self.keeps(s):
+            return
         t = np.array([np.cos(heading), np.sin(heading)])
         n = np.array([-np.sin(heading), np.cos(heading)])
         c = np.asarray(centre_xy, np.float64)

@@ -234,6 +234,9 @@ class _Program:
                 u.value = v
 
 
+# the route drawn around a camera: the chunks from this far behind it to this far ahead
+S_BEHIND_M = 120.0
+S_AHEAD_M = 450.0
 _ATTRIBUTES = ("in_pos", "in_nrm", "in_uv", "in_layer", "in_tint", "in_mat", "in_grime")
 
 
@@ -344,8 +347,8 @@ class Renderer:
         cond: dict,
         blur_cam: np.ndarray,
         seed: int,
-        s_behind: float = 120.0,
-        s_ahead: float = 450.0,
+        s_behind: float = S_BEHIND_M,
+        s_ahead: float = S_AHEAD_M,
     ) -> np.ndarray:
         """One image [H x W x 3] uint8 seen by the camera ``cam_from_world = (R, t)``.
 
@@ -399,8 +402,7 @@ class Renderer:
         ctx.depth_func = "<"
         self.fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         self.tex.use(0)
-        k0 = int(np.floor((s_along - s_behind - self.s_min) / self.chunk_m))
-        k1 = int(np.floor((s_along + s_ahead - self.s_min) / self.chunk_m))
+        k0, k1 = drawn_chunks(s_along, self.chunk_m, self.s_min, s_behind, s_ahead)
         # near to far as far as it goes, so that early depth rejection spares the shading:
         # the opaque chunks, the moving vehicles, the ground plane under everything, then
         # the alpha-tested (foliage, fences)
@@ -485,6 +487,15 @@ class SurfaceKind:
 SURFACE_KINDS = [
     SurfaceKind(a, st, fo) for a in (False, True) for st in (False, True) for fo in (False, True)
 ]
+
+
+def drawn_chunks(s_along: float, chunk_m: float, s_min: float, s_behind: float = S_BEHIND_M,
+                 s_ahead: float = S_AHEAD_M) -> tuple[int, int]:
+    """The first and last route chunk drawn for a camera at ``s_along`` (the chunks from
+    ``s_behind`` behind it to ``s_ahead`` ahead)."""
+    k0 = int(np.floor((s_along - s_behind - s_min) / chunk_m))
+    k1 = int(np.floor((s_along + s_ahead - s_min) / chunk_m))
+    return k0, k1
 
 
 @dataclass

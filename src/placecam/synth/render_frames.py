@@ -63,6 +63,22 @@ class RenderSetup:
     seed: int
     width: int
     height: int
+    # the route chunks to build (a scenario of stretches: those its frames draw); None: all
+    chunks: frozenset[int] | None = None
+
+
+def drawn_route_chunks(plans: dict[str, TraversePlan], frames: dict[str, np.ndarray]
+                       ) -> frozenset[int]:
+    """Every route chunk a camera draws at the frames ``frames`` (traverse -> indices) of
+    ``plans``: the world's mesh needs no other (:func:`render.drawn_chunks`)."""
+    from .render import drawn_chunks
+
+    out: set[int] = set()
+    for name, idx in frames.items():
+        for s in np.asarray(plans[name].s)[np.asarray(idx, dtype=np.int64)]:
+            k0, k1 = drawn_chunks(float(s), CHUNK_M, -MARGIN_BEFORE)
+            out.update(range(k0, k1 + 1))
+    return frozenset(out)
 
 
 class FrameRenderer:
@@ -81,7 +97,7 @@ class FrameRenderer:
 
     def _use_epoch(self, epoch: str) -> None:
         if epoch != self.epoch:
-            opaque, alpha = self.setup.world.mesh(epoch)
+            opaque, alpha = self.setup.world.mesh(epoch, self.setup.chunks)
             self.renderer.set_scene(opaque, alpha, CHUNK_M, -MARGIN_BEFORE)
             self.epoch = epoch
 
@@ -100,6 +116,13 @@ class FrameRenderer:
         plan, cond = st.plans[name], CONDITIONS[name]
         self._use_epoch(st.epochs[name])
         gain, cam_gain = self._sensor(name)
+        if st.chunks is not None:
+            from .render import drawn_chunks
+
+            k0, k1 = drawn_chunks(float(plan.s[i]), CHUNK_M, -MARGIN_BEFORE)
+            if not st.chunks.issuperset(range(k0, k1 + 1)):
+                raise PlacecamError(f"frame {i} of {name} draws route chunks the world's mesh "
+                                    "was not built for")
         self.renderer.set_dynamic(_traffic_vertices(st.world, plan, i, self.parked))
         for k, c in enumerate(CAMERA_NAMES):
             dt = st.rig.offset_us(c)  # an unsynchronized camera: the rig and traffic at t + dt

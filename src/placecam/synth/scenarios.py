@@ -88,61 +88,26 @@ class Scenario:
                        timegap_range=tg, stretches=())
 
 
-def representative_stretch(
-    segments: list[dict],
-    log: tuple[float, float],
-    length_m: float = 100.0,
-    within: tuple[float, float] | None = None,
-    blocked: list[tuple[float, float]] = (),
-    step_m: float = 10.0,
-    clear_m: float = 20.0,
-) -> tuple[float, float]:
-    """The ``length_m`` window of the log ``log`` (s0, s1) whose roadside is nearest the whole
-    log's, from the world's layout alone (``World.segments``: kind, side, s_start_m, s_end_m):
-    per side, the share of the window each kind of segment covers, against the log's, summed
-    as L1 over both sides; the earliest of equals. Windows start every ``step_m``, keep
-    ``clear_m`` from the log's ends, lie in ``within`` when given, and neither end falls in an
-    interval of ``blocked`` (a GNSS dropout: a cut there would change the prior the localizer
-    bridges across it)."""
-    s0, s1 = log
-    lo, hi = (s0, s1) if within is None else (max(s0, within[0]), min(s1, within[1]))
-    starts = np.arange(lo + clear_m, hi - clear_m - length_m + 1e-6, step_m)
-    ends = starts + length_m
-    ok = np.ones(len(starts), dtype=bool)
-    for b0, b1 in blocked:
-        ok &= ~((starts >= b0) & (starts <= b1)) & ~((ends >= b0) & (ends <= b1))
-    if not ok.any():
-        raise InputError(f"no {length_m:g} m window of {s0:g}..{s1:g} m is clear of the dropouts")
-    kinds = sorted({sg["kind"] for sg in segments})
-    dist = np.zeros(len(starts))
-    for side in ("left", "right"):
-        sg = [x for x in segments if x["side"] == side]
-        a = np.array([x["s_start_m"] for x in sg])
-        b = np.array([x["s_end_m"] for x in sg])
-        onehot = np.array([[x["kind"] == k for k in kinds] for x in sg], dtype=np.float64)
-        cover = np.clip(np.minimum(ends[:, None], b) - np.maximum(starts[:, None], a), 0, None)
-        whole = np.clip(np.minimum(s1, b) - np.maximum(s0, a), 0, None)
-        dist += np.abs(cover @ onehot / length_m - whole @ onehot / (s1 - s0)).sum(axis=1)
-    k = int(np.argmin(np.where(ok, np.round(dist, 9), np.inf)))
-    return float(starts[k]), float(ends[k])
-
-
 ENV_ORDER = ("highway", "airport", "urban", "university", "suburban")
 # the paper scenario's route: five logs of 2 km, one per environment
 PAPER_LOGS = tuple((f"log{i + 1}", env, 2000.0) for i, env in enumerate(ENV_ORDER))
 PAPER_SIZE = (360, 270)
 PAPER_TIMEGAP_RANGE = (0.0, 1000.0)
-# The demo's stretches: one 100 m window per paper log, fixed by a rule on the world's layout
-# and not by any localization or selection result. :func:`representative_stretch` of each log
-# of the paper world (seed 0), its roadside nearest the whole log's; the highway's within the
-# time-gap query's kilometre (so the demo has a Table II), no end in a GNSS dropout of the
-# training, query or time-gap drive. tests/test_synth_stretches.py derives them again.
+# The demo's stretches (docs/demo.md): 100 m windows of the paper route, one per log and two
+# on the highway, whose four cameras' recall on a full paper run's query drive is nearest the
+# whole log's (stretch_rules.recall_matched_stretches on tests/data/paper_windows.csv, from
+# benchmarks/demo_stretches.py; tests/test_synth_stretches.py derives them again). Which camera
+# a policy chooses, or how any policy scores, was not looked at. The highway's first lies in the
+# time-gap query's kilometre (the demo's Table II), which is easier than the rest of the log, so
+# a second highway window is needed to represent the log; no window ends in a GNSS dropout.
+DEMO_STRETCH_COUNT = {"highway": 2}  # windows per environment (1 where not named)
 DEMO_STRETCHES = (
-    (480.0, 580.0),  # highway
-    (3560.0, 3660.0),  # airport
-    (4440.0, 4540.0),  # urban
-    (7560.0, 7660.0),  # university
-    (9460.0, 9560.0),  # suburban
+    (720.0, 820.0),  # highway, in the time-gap query's kilometre
+    (1200.0, 1300.0),  # highway
+    (3410.0, 3510.0),  # airport
+    (5220.0, 5320.0),  # urban
+    (6710.0, 6810.0),  # university
+    (9750.0, 9850.0),  # suburban
 )
 
 
@@ -169,8 +134,8 @@ SCENARIOS: dict[str, Scenario] = {
     ),
     "demo": Scenario(
         "demo",
-        "the paper route, rendered over five 100 m stretches (one per environment, 500 m): "
-        "the demo's default",
+        "the paper route, rendered over six 100 m stretches (one per environment, two on the "
+        "highway; 600 m): the demo's default",
         PAPER_LOGS,
         slice_m=100.0,
         timegap_range=PAPER_TIMEGAP_RANGE,
@@ -187,9 +152,10 @@ SCENARIOS: dict[str, Scenario] = {
         size=PAPER_SIZE,
     ),
     # The calibration study's stretch (docs/sensitivity.md): the paper route over five 200 m
-    # stretches (1 km), one per log, fixed by the demo's rule (representative_stretch with a
-    # 200 m window: roadside nearest the whole log's, the highway's in the time-gap query's
-    # kilometre, no end in a GNSS dropout), not by any result; in 100 m slices.
+    # stretches (1 km), one per log, fixed by the layout rule (stretch_rules.
+    # representative_stretch with a 200 m window: roadside nearest the whole log's, the
+    # highway's in the time-gap query's kilometre, no end in a GNSS dropout), not by any
+    # result; in 100 m slices. tests/test_synth_stretches.py derives them again.
     "paper_stretches": Scenario(
         "paper_stretches",
         "the paper route, rendered over five 200 m stretches (one per environment, 1 km): "

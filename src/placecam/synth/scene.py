@@ -665,10 +665,12 @@ class World:
         up to it applied (:mod:`placecam.synth.changes`)."""
         return state_at(self.events, self.objects, as_date(epoch))
 
-    def mesh(self, epoch: str = "2017"):
-        """(opaque, alpha-tested) triangles of the world at ``epoch`` (see :meth:`state`)."""
+    def mesh(self, epoch: str = "2017", chunks: frozenset[int] | None = None):
+        """(opaque, alpha-tested) triangles of the world at ``epoch`` (see :meth:`state`);
+        only those of the route chunks ``chunks`` (and the ground plane) when given, each
+        kept chunk the same as in the whole world's mesh."""
         st = self.state(epoch)
-        mb = MeshBuilder(CHUNK_M, -MARGIN_BEFORE)
+        mb = MeshBuilder(CHUNK_M, -MARGIN_BEFORE, chunks)
         self._road(mb, st)
         for i, o in enumerate(self.objects):
             o = st.object(i, o)
@@ -683,6 +685,8 @@ class World:
         step = 2.0
         s_vals = np.arange(r.s[0], r.s[-1] - step, step)
         for s in s_vals:
+            if not mb.keeps(s):
+                continue
             env = self.env_at(s + step / 2)[0]
             hr = env.half_road
             edge = hr + env.sidewalk

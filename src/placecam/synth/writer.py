@@ -34,6 +34,7 @@ from .render_frames import (
     FramePool,
     RenderSetup,
     default_workers,
+    drawn_route_chunks,
     frame_rendered,
     image_name,
     kapture_frames,
@@ -208,7 +209,9 @@ def generate(
             if todo:
                 if pool is None:
                     epochs = {t: traverse_epoch(t) for t in plans}
-                    setup = RenderSetup(world, rig, plans, epochs, seed, width, height)
+                    # a scenario of stretches: the world's mesh only where its frames look
+                    chunks = drawn_route_chunks(plans, keep) if sc.stretches else None
+                    setup = RenderSetup(world, rig, plans, epochs, seed, width, height, chunks)
                     pool = FramePool(setup, default_workers() if workers is None else workers,
                                      executor=executor, scheduler=scheduler)
                 _render_traverse(pool, name, path, todo, progress)

@@ -7,6 +7,7 @@ Quaternions are (w, x, y, z). The camera centre is c = -R^T t.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -52,9 +53,13 @@ class Pose:
         T = np.asarray(T, dtype=np.float64)
         return cls.from_Rt(T[:3, :3], T[:3, 3])
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray:
-        return quat_to_matrix(self.qvec)
+        """The rotation matrix, read-only (computed once per pose: a rig's poses are
+        composed per frame)."""
+        m = quat_to_matrix(self.qvec)
+        m.flags.writeable = False
+        return m
 
     @property
     def matrix(self) -> np.ndarray:
