@@ -23,13 +23,11 @@ import pandas as pd
 
 from placecam.data.results import is_multi_camera, read_results
 from placecam.evaluate import recall_flags
-from placecam.synth import SCENARIOS
 from placecam.synth.rig import CAMERA_NAMES
-from placecam.synth.scenarios import DEMO_STRETCH_COUNT
 from placecam.synth.stretch_rules import (
     candidate_starts,
+    demo_stretches_of_log,
     dropout_intervals,
-    recall_matched_stretches,
     window_recall,
 )
 from placecam.synth.writer import build
@@ -50,10 +48,9 @@ def success_grid(results: pd.DataFrame, timestamps: np.ndarray) -> np.ndarray:
     return grid.fillna(False).astype(bool).to_numpy()
 
 
-def window_table(run: Path, drive: str) -> pd.DataFrame:
+def window_table(run: Path, drive: str, world, plans: dict) -> pd.DataFrame:
     """Per log of ``drive``: one row for the whole log (``window`` = log) and one per candidate
-    window, each camera's recall (%) at TOLERANCE."""
-    _, world, plans = build("paper", seed=0)
+    window, each camera's recall (%) at TOLERANCE (``world``, ``plans``: the paper scenario's)."""
     plan = plans[drive]
     grid = success_grid(read_results(run / "results" / f"{drive}.parquet"), plan.timestamps)
     blocked = dropout_intervals(plans)
@@ -77,13 +74,10 @@ def chosen(table: pd.DataFrame) -> dict[str, tuple[tuple[float, float], ...]]:
     time-gap query's kilometre) whose cameras' recall is nearest the whole log's."""
     out = {}
     for log, t in table.groupby("log", sort=False):
-        env = t["env"].iloc[0]
         cand = t[t["window"] == "candidate"]
         whole = t[t["window"] == "log"][list(CAMERA_NAMES)].to_numpy()[0]
-        out[log] = recall_matched_stretches(
-            cand["start_m"].to_numpy(), cand[list(CAMERA_NAMES)].to_numpy(), whole, LENGTH_M,
-            count=DEMO_STRETCH_COUNT.get(env, 1),
-            first_within=SCENARIOS["demo"].timegap_range if env == "highway" else None)
+        out[log] = demo_stretches_of_log(t["env"].iloc[0], cand["start_m"].to_numpy(),
+                                         cand[list(CAMERA_NAMES)].to_numpy(), whole)
     return out
 
 
@@ -105,7 +99,8 @@ def main() -> int:
     drives = [d for d in ("training", "query") if (a.run / "results" / f"{d}.parquet").exists()]
     if a.match not in drives:
         raise SystemExit(f"error: {a.run}: no results/{a.match}.parquet")
-    tables = {d: window_table(a.run, d) for d in drives}
+    _, world, plans = build("paper", seed=0)
+    tables = {d: window_table(a.run, d, world, plans) for d in drives}
     if a.out:
         pd.concat(tables.values()).to_csv(a.out, index=False)
     within = {d: 0 for d in drives}

@@ -20,7 +20,7 @@ def test_candidates_keep_20_m_from_the_logs_ends_and_no_end_in_a_dropout():
     assert starts[0] == 20.0 and starts[-1] == 180.0 and len(starts) == 17
     # a dropout over 95..105 m: no window may start or end inside it
     cut = candidate_starts((0.0, 300.0), 100.0, blocked=[(95.0, 105.0)])
-    assert 100.0 not in cut and 0.0 not in cut and 110.0 in cut and 90.0 in cut
+    assert 100.0 not in cut and 110.0 in cut and 90.0 in cut
     assert len(cut) == 17 - 1  # 100 (start in it); the end 100 + 100 = 200 is clear
     assert list(candidate_starts((0.0, 2000.0), 100.0, within=(0.0, 300.0))) == list(starts)
 

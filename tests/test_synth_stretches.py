@@ -16,11 +16,11 @@ from placecam.synth import SCENARIOS, generate
 from placecam.synth.mesh import GROUND_CHUNK
 from placecam.synth.render_frames import FrameRenderer, RenderSetup, drawn_route_chunks
 from placecam.synth.rig import CAMERA_NAMES, make_rig
-from placecam.synth.scenarios import DEMO_STRETCH_COUNT, DEMO_STRETCHES, ENV_ORDER
+from placecam.synth.scenarios import DEMO_STRETCHES, ENV_ORDER
 from placecam.synth.stretch_rules import (
     candidate_starts,
+    demo_stretches_of_log,
     dropout_intervals,
-    recall_matched_stretches,
     representative_stretch,
 )
 from placecam.synth.writer import EPOCH, STRETCH_MAP_MARGIN_M, build, kept_frames
@@ -103,9 +103,7 @@ def test_the_demo_stretches_are_the_windows_whose_query_recall_is_nearest_each_l
         starts = cand["start_m"].to_numpy()
         np.testing.assert_array_equal(starts, candidate_starts((lg.s0, lg.s1), 100.0, None, blocked))
         rec, log_rec = cand[CAMS].to_numpy(), whole[CAMS].to_numpy()[0]
-        windows = recall_matched_stretches(
-            starts, rec, log_rec, 100.0, count=DEMO_STRETCH_COUNT.get(lg.env, 1),
-            first_within=demo.timegap_range if lg.env == "highway" else None)
+        windows = demo_stretches_of_log(lg.env, starts, rec, log_rec)
         mean = rec[np.isin(starts, [a for a, _ in windows])].mean(axis=0)
         assert np.abs(mean - log_rec).max() <= WORST_POINTS[lg.env] + 0.05  # to 0.1 point
         got += windows

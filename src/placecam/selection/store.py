@@ -285,7 +285,8 @@ def update_store(
         man = load_manifest(mpath, route) if mpath.exists() else None
         if man is not None:
             old = man["traverses"].get(tid)
-            if old is not None and old["content"] == key and _partition_ok(store, route, tid):
+            if (old is not None and old["content"] == key
+                    and _partition_problem(store, route, tid) is None):
                 return UpdateReport(store, route, tid, "unchanged", key, len(fr),
                                     old["n_frames_on_route"], old["n_rows"], [], False, False)
             if old is not None and old["content"] != key:
@@ -333,11 +334,6 @@ def _partition_problem(store: Path, route: str, tid: str) -> str | None:
     except (pa.ArrowException, OSError) as exc:
         return _reason(exc)
     return None
-
-
-def _partition_ok(store: Path, route: str, tid: str) -> bool:
-    """Whether the partition of traverse ``tid`` is on disk with a readable parquet footer."""
-    return _partition_problem(store, route, tid) is None
 
 
 def _damaged(tid: str, reason: str, root: Path) -> InputError:

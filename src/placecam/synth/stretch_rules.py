@@ -137,3 +137,15 @@ def recall_matched_stretches(starts: np.ndarray, recall: np.ndarray, log_recall:
     if not np.isfinite(worst[k]):
         raise InputError("no candidate window holds a frame of every camera")
     return tuple((float(starts[w]), float(starts[w] + length_m)) for w in pairs[k])
+
+
+def demo_stretches_of_log(env: str, starts: np.ndarray, recall: np.ndarray,
+                          log_recall: np.ndarray) -> tuple[tuple[float, float], ...]:
+    """The demo's rule for one log of environment ``env`` (``DEMO_STRETCHES``): the 100 m
+    windows :func:`recall_matched_stretches` gives, ``DEMO_STRETCH_COUNT`` of them (one where
+    not named), the highway's first inside the time-gap query's kilometre."""
+    from .scenarios import DEMO_STRETCH_COUNT, PAPER_TIMEGAP_RANGE
+
+    return recall_matched_stretches(
+        starts, recall, log_recall, 100.0, count=DEMO_STRETCH_COUNT.get(env, 1),
+        first_within=PAPER_TIMEGAP_RANGE if env == "highway" else None)
