@@ -128,3 +128,20 @@ def test_the_report_opens_with_what_the_run_found_and_contrasts_the_two_cameras(
     first = html.split("What this run found.</b>")[1].split("</p>")[0]
     assert "in 2 slices, the static camera fails 0 / 0 / 0 slices at 0.25 / 0.5 / 5 m" in first
     assert "each localizing 1.0 camera per frame" in first
+
+
+def test_figure_6_names_a_place_by_its_slice_and_its_metres_on_figure_5s_axis(tmp_path):
+    """On one continuous route Figure 5's axis is the route metres of the place centres; every
+    place is named by the log and slice the route map labels (``log1/0``)."""
+    from placecam.report.figures import place_axis, slice_names
+
+    sel = select(results=DATA / "training_results.csv", frames=DATA / "training_frames.csv",
+                 out=tmp_path, logs=DATA / "logs.csv",
+                 conf=SelectionConfig(places=PlaceConfig(slice_m=300))).selection
+    x, cuts, stride = place_axis(sel)
+    assert len(cuts) == 0 and stride == 10.0
+    np.testing.assert_allclose(x.to_numpy(), sel.places.centre_s)
+    names = slice_names(sel)
+    slices = sel.segmentation.slices
+    assert list(dict.fromkeys(names)) == [f"{r.log}/{r.slice_id}" for r in slices.itertuples()]
+    assert (names.index == sel.table["place_id"].to_numpy()).all()

@@ -79,6 +79,29 @@ def _with_breaks(x: np.ndarray, y: np.ndarray, cuts: np.ndarray) -> tuple[np.nda
     return np.insert(x, i, cuts), np.insert(np.asarray(y, float), i, np.nan)
 
 
+def place_axis(sel: Selection) -> tuple[pd.Series, np.ndarray, float]:
+    """Figure 5's axis: each place's centre in metres along the route, the gaps of a route
+    recorded in stretches cut out (place_id -> metres), where the cuts lie, and the place
+    stride. Figure 6 names its places by the same metres."""
+    s_route = sel.places.centre_s
+    width = max(float(np.median(np.diff(s_route))) if len(s_route) > 1 else 10.0, 1e-3)
+    x, cuts = _cut_gaps(s_route, width)
+    return pd.Series(x, index=sel.table["place_id"].to_numpy()), cuts, width
+
+
+def slice_label(log: str, slice_id: int) -> str:
+    """How the figures name a slice: ``log1/0``."""
+    return f"{log}/{int(slice_id)}"
+
+
+def slice_names(sel: Selection) -> pd.Series:
+    """The slice of every place (place_id -> :func:`slice_label`)."""
+    names = {int(r.slice_id): slice_label(r.log, r.slice_id)
+             for r in sel.segmentation.slices.itertuples()}
+    return pd.Series([names.get(int(k), str(k)) for k in sel.table["slice_id"]],
+                     index=sel.table["place_id"].to_numpy())
+
+
 def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     """Figure 5 over the whole route, in metres: the camera chosen per place (the static
     camera of each slice drawn behind it), and the query recall per place of the static and
@@ -87,8 +110,8 @@ def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     t = sel.table
     cams = sel.cameras
     s_route = sel.places.centre_s
-    width = max(float(np.median(np.diff(s_route))) if len(s_route) > 1 else 10.0, 1e-3)
-    s, cuts = _cut_gaps(s_route, width)
+    x, cuts, width = place_axis(sel)
+    s = x.reindex(t["place_id"]).to_numpy()
     fig, axes = plt.subplots(2, 1, figsize=(10.0, 5.5), sharex=True,
                              gridspec_kw={"height_ratios": [1, 1.6]})
     ci = pd.Index(cams).get_indexer(t["chosen_camera"])
@@ -105,7 +128,13 @@ def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     axes[0].set_ylim(-0.5, len(cams) - 0.5)
     axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     tol = threshold_label(*ev.conf.thresholds[0])
-    axes[0].set_title(f"Camera per place, and query recall per place at {tol}")
+    axes[0].set_title(f"Camera per place, and query recall per place at {tol}", pad=16)
+    sl = sel.segmentation.slices
+    mids = np.interp(0.5 * (sl["s_start_m"] + sl["s_end_m"]).to_numpy(), s_route, s)
+    for mid, r in zip(mids, sl.itertuples()):  # each slice named above its middle
+        axes[0].text(float(mid), 1.02, slice_label(r.log, r.slice_id), fontsize=7,
+                     ha="center", va="bottom", color="#444444",
+                     transform=axes[0].get_xaxis_transform())
     for pol, colour, lw in (("static", "#aaaaaa", 3.0), ("dynamic", OK_COLOUR, 1.3)):
         rec = per_place_recall(ev, pol).reindex(t["place_id"]).to_numpy()
         axes[1].step(*_with_breaks(s, rec, cuts), where="mid", color=colour, lw=lw,
@@ -153,7 +182,7 @@ def plot_route_map(ev: Evaluation, sel: Selection, path: Path, policy: str = "dy
         first = False
     for r in sel.segmentation.slices.itertuples():
         p = route.point_at(np.array([r.s_start_m]))[0]
-        ax.annotate(f"{r.log}/{r.slice_id}", p[:2], fontsize=7, color="#444444")
+        ax.annotate(slice_label(r.log, r.slice_id), p[:2], fontsize=7, color="#444444")
     xy = route.xyz[:, :2]
     pad = 0.05 * max(float(np.ptp(xy[:, 0])), float(np.ptp(xy[:, 1])), 1.0)
     ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
@@ -197,12 +226,15 @@ def _error_text(t: float) -> str:
 
 def plot_image_pairs(ev: Evaluation, sel: Selection, query, path: Path, n: int = 3) -> Path | None:
     """Figure 6: the query images of :func:`contrasting_frames`, static camera left, dynamic
-    right, each titled with its translation error."""
+    right, each titled with its translation error and its place as Figure 5 names it (the
+    slice, and the place's metres on Figure 5's axis)."""
     from PIL import Image
 
     picks = contrasting_frames(ev, n)
     if picks.empty:
         return None
+    x = place_axis(sel)[0]
+    names = slice_names(sel)
     frames = query.frame_by_timestamp()
     fig, axes = plt.subplots(len(picks), 2, figsize=(8.0, 3.0 * len(picks)), squeeze=False)
     for row, r in zip(axes, picks.itertuples(index=False)):
@@ -211,7 +243,7 @@ def plot_image_pairs(ev: Evaluation, sel: Selection, query, path: Path, n: int =
                                      (row[1], r.camera, r.t_err_m, "dynamic")):
             if fr is not None and cam in fr.images and query.image_path(fr, cam).exists():
                 ax.imshow(np.asarray(Image.open(query.image_path(fr, cam))))
-            ax.set_title(f"{r.case}: place at {r.s_m:.0f} m, {label} {cam} "
-                         f"({_error_text(terr)})", fontsize=8.5)
+            ax.set_title(f"{r.case}: {names[r.place_id]}, place at {x[r.place_id]:.0f} m\n"
+                         f"{label} camera {cam}: {_error_text(terr)}", fontsize=8.5)
             ax.axis("off")
     return _save(fig, path)

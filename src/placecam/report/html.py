@@ -54,10 +54,37 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
+# Column headers as a reader reads them (the tables' own names stay those of their CSV files)
+_HEADERS = {
+    **{f"{who}_{k}": f"{who} {tol}" for who in ("ours", "paper")
+       for k, tol in (("r025", ".25 m"), ("r05", ".5 m"), ("r5", "5 m"))},
+    "ours_failed": "ours: failed slices", "ours_percent": "ours: % of slices",
+    "ours_km": "ours: km failed", "paper_failed": "paper: failed slices",
+    "paper_percent": "paper: % of slices", "env": "environment",
+    "places_changed_percent": "places changed (%)",
+}
+
+
+def _ablation_headers(cols: list[str]) -> dict[str, str]:
+    """The ablation table's ``recall_<tolerance>`` and ``failed_slices_<j>`` (the failed slices
+    at the tolerance of the recall column before it) as headers."""
+    out, tol = {}, ""
+    for c in cols:
+        if c.startswith("recall_"):
+            tol = c.removeprefix("recall_")
+            out[c] = f"recall {tol} (%)"
+        elif c.startswith("failed_slices_"):
+            out[c] = f"failed slices {tol}"
+    return out
+
+
+def _header(c) -> str:
+    return " ".join(map(str, c)) if isinstance(c, tuple) else _HEADERS.get(str(c), str(c))
+
+
 def _table(df: pd.DataFrame, index: bool = False) -> str:
     d = df.reset_index() if index else df
-    head = "".join(f"<th>{html.escape(' '.join(map(str, c)) if isinstance(c, tuple) else str(c))}</th>"
-                   for c in d.columns)
+    head = "".join(f"<th>{html.escape(_header(c))}</th>" for c in d.columns)
     rows = ["<tr>" + "".join(f"<td>{_fmt(r[c])}</td>" for c in d.columns) + "</tr>"
             for r in d.to_dict("records")]  # to_dict keeps each column's type (iterrows would upcast ints)
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
@@ -376,7 +403,7 @@ def build_report(
              *_figures_section(ev, selection, exp / "eval", query_datasets.get(main_name))]
     if ablation is not None and len(ablation):
         parts.append("<h2>Ablation: cost exponent, bandwidth, ceiling (dynamic policy)</h2>")
-        parts.append(_table(ablation))
+        parts.append(_table(ablation.rename(columns=_ablation_headers(list(ablation.columns)))))
     parts += _sensitivity_section(exp)  # [ablation.calibration], when it ran
     parts += _arms_section(exp)  # arm selection (placecam arms -o EXP/arms), when it ran
     parts += _fleet_section(exp)  # the fleet replay (placecam run fleet), when it ran
