@@ -31,6 +31,12 @@ CASES = {
                            r"^error: --workers: must be a finite integer > 0, got 0$"),
     "synth bad size": (["synth", "--out", "{tmp}/s", "--size", "12x"],
                        r"^error: --size: must look like 640x480, got '12x'$"),
+    "synth bad stretches": (["synth", "--out", "{tmp}/s", "--stretches", "720..820"],
+                            r"^error: --stretches: must look like 720-820,1200-1300 \(route "
+                            r"metres\), got '720..820'$"),
+    "synth stretch off the route": (["synth", "--out", "{tmp}/s", "--stretches", "9900-10100"],
+                                    r"^error: --stretches: stretch 0 \(9900..10100 m\) must lie "
+                                    r"within 0..10000 m, after the previous one$"),
     "synth out is a file": (["synth", "--out", "{file}"],
                             r"^error: --out .*f\.txt: is an existing file, not a folder$"),
     "features out is a folder": (["features", "--traverse", "{tmp}", "--out", "{tmp}"],

@@ -61,6 +61,20 @@ CASES = {
                       "retrieval, pairs, oracle, got 'wifi'"),
     "data source": ('[data]\nsource = "ftp"', "data.source: must be one of synth, kapture, got 'ftp'"),
     "data size": ("[data]\nsize = [640]", "data.size: must be [width, height], got [640]"),
+    "stretch backwards": ("[data]\nstretches = [[820, 720]]",
+                          "data.stretches: stretch 0 (820..720 m) must lie within 0..10000 m, "
+                          "after the previous one"),
+    "stretches overlap": ("[data]\nscenario = 'paper'\nstretches = [[0, 200], [100, 300]]",
+                          "data.stretches: stretch 1 (100..300 m) must lie within 0..10000 m, "
+                          "after the previous one"),
+    "stretch beyond the route": ("[data]\nstretches = [[9950, 10100]]",
+                                 "data.stretches: stretch 0 (9950..10100 m) must lie within "
+                                 "0..10000 m, after the previous one"),
+    "stretch not a pair": ("[data]\nstretches = [720, 820]", "data.stretches: must be a list of "
+                           "[start, end] pairs of route metres, got [720, 820]"),
+    "stretches and length": ("[data]\nlength_m = 500\nstretches = [[0, 100]]",
+                             "data.stretches: positions on the scenario's own route: give them "
+                             "without data.length_m (a route of another length is another world)"),
 }
 
 

@@ -193,3 +193,44 @@ def test_every_query_frame_lies_in_a_100_m_slice_of_its_stretch(demo):
     sl = seg.slice_of(s)
     assert np.all(sl >= 0) and np.all(d < 4.0)
     assert np.abs(np.bincount(sl, minlength=6) - 100).max() <= 1
+
+
+def test_the_demo_config_writes_the_demo_scenarios_six_stretches():
+    """configs/demo.toml names its stretches (route metres) and they are DEMO_STRETCHES."""
+    from importlib.resources import files
+
+    from placecam.config import load_config
+
+    conf = load_config(files("placecam") / "configs" / "demo.toml")
+    assert conf.data.scenario == "demo"
+    assert conf.data.stretches == [list(p) for p in DEMO_STRETCHES]
+    assert sum(b - a for a, b in conf.data.stretches) == 600.0
+
+
+def test_stretches_given_to_the_paper_scenario_keep_the_demos_frames(paper):
+    """The paper scenario rendered over the demo's stretches keeps the demo's frames (the same
+    indices of the same drives); one stretch of the airport keeps its 100 frames only."""
+    _, p, keep = paper
+    sc, _, plans = build("paper", seed=0, stretches=[list(s) for s in DEMO_STRETCHES])
+    assert sc.stretches == DEMO_STRETCHES
+    mine = kept_frames(sc, plans)
+    assert all(np.array_equal(mine[n], keep[n]) for n in keep)
+    sc1, _, plans1 = build("paper", seed=0, stretches=[[3410, 3510]])
+    one = kept_frames(sc1, plans1)
+    s = plans1["training"].s[one["training"]]
+    assert len(one["training"]) == 100 and s.min() >= 3410 and s.max() <= 3510
+    assert len(one["query_timegap"]) == 0  # the time-gap query drives the first 1000 m only
+    whole = build("demo", seed=0, stretches=[])[0]
+    assert whole.stretches == () and whole.road_m == 10000.0
+
+
+def test_a_folder_rendered_over_other_stretches_is_refused(tmp_path):
+    """scene.json records the stretches: another set is refused before any frame is rendered
+    (the folder's images would be mixed with frames of other places)."""
+    from placecam.errors import InputError
+
+    generate(tmp_path, "demo", seed=0, traverses=["training"], frames={"training": []},
+             progress=False, workers=1)
+    with pytest.raises(InputError, match="stretches: .* there, .* now"):
+        generate(tmp_path, "demo", seed=0, traverses=["training"], frames={"training": []},
+                 progress=False, workers=1, stretches=[[720, 820]])

@@ -127,8 +127,13 @@ def synth(*, out: str | Path, scenario: str = "demo", seed: int = 0, length_m: f
           size: tuple[int, int] | None = None, traverses: list[str] | None = None,
           gnss_sigma_m: float = 2.0, workers: int | None = None,
           progress: bool = True, executor: str | None = None,
-          scheduler: str | None = None) -> SynthResult:
+          scheduler: str | None = None,
+          stretches: list[list[float]] | None = None) -> SynthResult:
     """Render the synthetic world: one kapture dataset per traverse under ``out``.
+
+    ``stretches``: only these [start, end] metres of the scenario's route are rendered (None:
+    the scenario's own stretches, [] the whole route; the paper scenario over a few stretches
+    is what the demo is).
 
     ``executor``/``scheduler`` (every stage function): "local" (a process pool of
     ``workers``) or "dask" (the scheduler at ``scheduler``, or a LocalCluster of ``workers``);
@@ -146,7 +151,8 @@ def synth(*, out: str | Path, scenario: str = "demo", seed: int = 0, length_m: f
                          "scenario")
     trav = generate(out, scenario=scenario, seed=seed, length_m=length_m, size=size,
                     traverses=traverses, progress=progress, gnss_sigma_m=gnss_sigma_m,
-                    workers=workers, executor=executor, scheduler=scheduler)
+                    workers=workers, executor=executor, scheduler=scheduler,
+                    stretches=stretches)
     out = Path(out)
     paths = {**trav, "scene": out / "scene.json", "logs": out / "logs.csv"}
     return SynthResult(paths={k: Path(v) for k, v in paths.items()},

@@ -19,7 +19,7 @@ from .utils.validate import boolean, one_of, positive
 QUERY_TRAVERSES = ("query", "query_timegap")
 # [data] keys that only one source reads: a key of the other source is refused, never ignored
 KAPTURE_KEYS = ("mapping", "training", "query", "query_timegap", "logs")
-SYNTH_KEYS = ("scenario", "seed", "length_m", "size", "traverses", "gnss_sigma_m")
+SYNTH_KEYS = ("scenario", "seed", "length_m", "size", "traverses", "gnss_sigma_m", "stretches")
 
 
 @dataclass
@@ -33,6 +33,9 @@ class DataConfig:
     size: list[int] | None = None
     traverses: list[str] | None = None  # synth: None = the scenario's own traverses
     gnss_sigma_m: float = 2.0
+    # synth: render only these [start, end] metres of the scenario's route (None: the
+    # scenario's own stretches; []: the whole route)
+    stretches: list[list[float]] | None = None
     # kapture source: a folder per traverse, and an optional logs.csv
     mapping: str | None = None
     training: str | None = None
@@ -51,6 +54,23 @@ class DataConfig:
                 raise InputError(f"must be [width, height], got {self.size!r}", "data.size")
             self.size = [positive(v, "data.size", integer=True) for v in self.size]
         self._check_source_keys()
+        if self.stretches is not None:
+            self._check_stretches()
+
+    def _check_stretches(self) -> None:
+        """[start, end] pairs on the scenario's own route, checked before any work."""
+        from .synth.scenarios import SCENARIOS
+        from .synth.writer import STRETCHES_WITH_LENGTH
+
+        if self.length_m is not None:
+            raise InputError(STRETCHES_WITH_LENGTH, "data.stretches")
+        if not isinstance(self.stretches, (list, tuple)) or not all(
+                isinstance(p, (list, tuple)) and len(p) == 2 for p in self.stretches):
+            raise InputError(f"must be a list of [start, end] pairs of route metres, got "
+                             f"{self.stretches!r}", "data.stretches")
+        if self.scenario in SCENARIOS:  # an unknown scenario is refused where it is read
+            sc = SCENARIOS[self.scenario].with_stretches(self.stretches)
+            self.stretches = [list(p) for p in sc.stretches]
 
     def _check_source_keys(self) -> None:
         """A key of the other source is an error naming it: a kapture path with the synthetic

@@ -256,7 +256,8 @@ def _data_stage(x: _Experiment) -> None:
                      length_m=conf.data.length_m,
                      size=tuple(conf.data.size) if conf.data.size else None,
                      traverses=list(x.dirs), gnss_sigma_m=conf.data.gnss_sigma_m,
-                     workers=conf.workers, executor=conf.executor, scheduler=conf.scheduler)
+                     workers=conf.workers, executor=conf.executor, scheduler=conf.scheduler,
+                     stretches=conf.data.stretches)
 
     outputs = [p / "sensors" / "records_camera.txt" for p in x.dirs.values()]
     # The user's kapture datasets are inputs of the later stages, keyed by their content there.
@@ -264,7 +265,10 @@ def _data_stage(x: _Experiment) -> None:
     if conf.data.source == "synth":  # a new version of the world renders other images
         from .synth.writer import WORLD_VERSION
 
-        key = {"data": conf.data, "world_version": WORLD_VERSION}
+        data = as_plain(conf.data)
+        if data["stretches"] is None:  # not given: the key of the releases before the option
+            del data["stretches"]
+        key = {"data": data, "world_version": WORLD_VERSION}
     x.run.stage("data", key, [], outputs, make_data)
 
 

@@ -263,11 +263,12 @@ def read_features(f, name: str) -> dict:
 
         with h5py.File(f, "r") as fh:
             return read_features(fh, name)
-    if name not in f:
+    g = f.get(name)  # one look-up (``name in f`` and ``f[name]`` were two)
+    if g is None:
         raise KeyError(name)
-    g = f[name]
-    if "error" in g.attrs:
-        raise StageError(str(g.attrs["error"]), None, name)
+    error = g.attrs.get("error")
+    if error is not None:
+        raise StageError(str(error), None, name)
     out = {
         "keypoints": g["keypoints"][()],
         "scales": g["scales"][()],

@@ -22,6 +22,18 @@ def _parse_size(size: str | None) -> tuple[int, int] | None:
     return w, h
 
 
+def _parse_stretches(text: str | None) -> list[list[float]] | None:
+    """``720-820,1200-1300`` (route metres) -> [[720, 820], [1200, 1300]]; "" = the whole
+    route."""
+    if text is None:
+        return None
+    try:
+        return [[float(v) for v in part.split("-")] for part in text.split(",") if part.strip()]
+    except ValueError as exc:
+        raise InputError(f"must look like 720-820,1200-1300 (route metres), got {text!r}",
+                         "--stretches") from exc
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``synth`` command to the ``placecam`` app."""
 
@@ -40,6 +52,10 @@ def register(app: typer.Typer) -> None:
             help="Comma-separated subset of mapping,training,query,query_timegap.",
         ),
         gnss_sigma_m: float = typer.Option(2.0, "--gnss-sigma-m", help="GNSS prior noise (m)."),
+        stretches: str = typer.Option(
+            None, "--stretches",
+            help="Render only these stretches of the route, e.g. 720-820,1200-1300 (metres; "
+                 "default: the scenario's own; '' the whole route)."),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
         workers: int = typer.Option(
             None, "--workers", help="Renderer processes (default: one per core, at most 8)."
@@ -52,10 +68,12 @@ def register(app: typer.Typer) -> None:
         from .options import flag_names, names, out_dir  # noqa: I001
 
         with flag_names({"scenario": "--scenario", "workers": "--workers",
-                         "executor": "--executor", "scheduler": "--scheduler"}):
+                         "executor": "--executor", "scheduler": "--scheduler",
+                         "data.stretches": "--stretches"}):
             r = api.synth(out=out_dir(out), scenario=scenario, seed=seed, length_m=length_m,
                           size=_parse_size(size), traverses=names(traverses, "--traverses"),
                           progress=not no_progress, gnss_sigma_m=gnss_sigma_m, workers=workers,
-                          executor=executor, scheduler=scheduler)
+                          executor=executor, scheduler=scheduler,
+                          stretches=_parse_stretches(stretches))
         for name, p in r.paths.items():
             typer.echo(f"{name}: {p}")

@@ -72,7 +72,10 @@ def match_descriptors(d1: np.ndarray, d2: np.ndarray, conf: dict | None = None,
                       normalized: bool = False) -> np.ndarray:
     """Matches between descriptors ``d1 [N1 x D]`` and ``d2 [N2 x D]``: [M x 2] int64 indices
     (i into d1, j into d2), sorted by i."""
-    c = merge_conf(default_conf, conf, "matching")
+    # a conf with every option (a merged localize or mapping conf's) is used as it is: merging
+    # it again, per image pair, only copied it (a fifth of the matching's time)
+    complete = conf is not None and conf.keys() == default_conf.keys()
+    c = conf if complete else merge_conf(default_conf, conf, "matching")
     if len(d1) == 0 or len(d2) == 0:
         return np.zeros((0, 2), np.int64)
     if not normalized:

@@ -131,8 +131,9 @@ def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     axes[0].set_title(f"Camera per place, and query recall per place at {tol}", pad=16)
     sl = sel.segmentation.slices
     mids = np.interp(0.5 * (sl["s_start_m"] + sl["s_end_m"]).to_numpy(), s_route, s)
-    for mid, r in zip(mids, sl.itertuples()):  # each slice named above its middle
-        axes[0].text(float(mid), 1.02, slice_label(r.log, r.slice_id), fontsize=7,
+    size = 7 if len(sl) <= 12 else 6  # the paper's 20 slices of 1 km: names of 7 letters
+    for mid, r in zip(mids if len(sl) <= 30 else [], sl.itertuples()):  # above each middle
+        axes[0].text(float(mid), 1.02, slice_label(r.log, r.slice_id), fontsize=size,
                      ha="center", va="bottom", color="#444444",
                      transform=axes[0].get_xaxis_transform())
     for pol, colour, lw in (("static", "#aaaaaa", 3.0), ("dynamic", OK_COLOUR, 1.3)):

@@ -19,6 +19,16 @@ from .conditions import CONDITIONS, FLEET_TRAVERSES
 ALL_TRAVERSES = ("mapping", "training", "query", "query_timegap")
 
 
+def check_stretches(stretches, length_m: float, where: str) -> None:
+    """Stretches lie on the route (0..``length_m``), each after the one before it."""
+    end = 0.0
+    for k, (a, b) in enumerate(stretches):
+        if not (end <= a < b <= length_m):
+            raise InputError(f"stretch {k} ({a:g}..{b:g} m) must lie within 0..{length_m:g} m, "
+                             "after the previous one", where)
+        end = b
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -40,13 +50,7 @@ class Scenario:
     changes: tuple[str, str] | None = None
 
     def __post_init__(self) -> None:
-        end = 0.0
-        for k, (a, b) in enumerate(self.stretches):
-            if not (end <= a < b <= self.length_m):
-                raise InputError(
-                    f"stretch {k} ({a:g}..{b:g} m) must lie within 0..{self.length_m:g} m, "
-                    "after the previous one", f"scenario {self.name}")
-            end = b
+        check_stretches(self.stretches, self.length_m, f"scenario {self.name}")
 
     @property
     def length_m(self) -> float:
@@ -70,6 +74,17 @@ class Scenario:
         for a, b in self.stretches:
             keep |= (s >= a - margin_m) & (s <= b + margin_m)
         return keep
+
+    def with_stretches(self, stretches, where: str = "data.stretches") -> Scenario:
+        """The scenario rendered only over ``stretches`` ([[start, end], ...] metres of its own
+        route, ascending; [] = the whole route) instead of its own."""
+        try:
+            pairs = tuple((float(a), float(b)) for a, b in stretches)
+        except (TypeError, ValueError):
+            raise InputError(f"must be a list of [start, end] pairs of route metres, got "
+                             f"{stretches!r}", where) from None
+        check_stretches(pairs, self.length_m, where)
+        return replace(self, stretches=pairs)
 
     def scaled(self, length_m: float | None) -> Scenario:
         """The same mix of logs stretched to ``length_m`` in total. A scaled route is another

@@ -73,6 +73,10 @@ def traverse_epoch(name: str) -> str:
     return EPOCH[name] if name in EPOCH else CONDITIONS[name]["date"]
 
 
+# stretches are metres of the scenario's own route; a route of another length is another world
+STRETCHES_WITH_LENGTH = ("positions on the scenario's own route: give them without "
+                         "data.length_m (a route of another length is another world)")
+
 FORMAT_VERSION = 1
 # Bumped whenever the same arguments would render different images (a folder made by another
 # version is not resumed into): 2 = wind in the foliage, parked cars, two-scale stains;
@@ -95,14 +99,20 @@ def build(
     seed: int = 0,
     length_m: float | None = None,
     gnss_sigma_m: float = 2.0,
+    stretches=None,
 ):
     """The world, the rig and the plans of all four traverses, or of a fleet scenario's
-    own (no rendering)."""
+    own (no rendering). ``stretches``: render only these [start, end] metres of the
+    scenario's route instead of its own stretches ([]: the whole route)."""
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     if isinstance(scenario, str) and scenario not in SCENARIOS:
         raise InputError(f"unknown scenario {scenario!r}; known: {sorted(SCENARIOS)}")
     if length_m is not None and not (10.0 <= float(length_m) <= 20000.0):
         raise InputError(f"--length-m must be between 10 and 20000, got {length_m}")
+    if stretches is not None:
+        if length_m is not None:
+            raise InputError(STRETCHES_WITH_LENGTH, "data.stretches")
+        sc = sc.with_stretches(stretches)
     sc = sc.scaled(length_m)
     world = World.generate(seed, list(sc.logs), sc.layout, changes=sc.changes)
     L = world.length
@@ -159,6 +169,7 @@ def generate(
     executor: str | None = None,
     scheduler: str | None = None,
     capture_offset_ms: float = 0.0,
+    stretches=None,
 ) -> dict[str, Path]:
     """Generate the synthetic dataset; returns traverse name -> kapture folder.
 
@@ -172,9 +183,11 @@ def generate(
     the same bytes for any number. ``executor``/``scheduler``: where the renderer processes run
     (``"local"`` or ``"dask"``, docs/scaling.md). ``capture_offset_ms``: unsynchronized
     cameras, FL at the trigger and each next camera this much later (:mod:`.rig`).
+    ``stretches``: render only these [start, end] metres of the scenario's route (instead of
+    the scenario's own stretches; [] renders the whole route).
     """
     out = Path(out_dir)
-    sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m)
+    sc, world, plans = build(scenario, seed, length_m, gnss_sigma_m, stretches)
     width, height = size or sc.size
     names = list(traverses or sc.traverses)
     for n in names:
@@ -256,6 +269,7 @@ _RESUME_KEYS = (
     "image_size",
     "gnss_sigma_m",
     "capture_offset_ms",
+    "stretches",  # what of the route is rendered (a stretch scenario's, or the user's)
 )
 
 
