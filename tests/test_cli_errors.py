@@ -37,6 +37,11 @@ CASES = {
     "synth stretch off the route": (["synth", "--out", "{tmp}/s", "--stretches", "9900-10100"],
                                     r"^error: --stretches: stretch 0 \(9900..10100 m\) must lie "
                                     r"within 0..10000 m, after the previous one$"),
+    "synth stretches the time-gap query misses": (
+        ["synth", "--out", "{tmp}/s", "--scenario", "paper", "--stretches", "3410-3510"],
+        r"^error: --stretches: no frame of the query_timegap traverse lies in a stretch \(it "
+        r"drives 0..1000 m of the route\); give one there, or leave that traverse out "
+        r"\(data.traverses\)$"),
     "synth out is a file": (["synth", "--out", "{file}"],
                             r"^error: --out .*f\.txt: is an existing file, not a folder$"),
     "features out is a folder": (["features", "--traverse", "{tmp}", "--out", "{tmp}"],

@@ -73,8 +73,12 @@ CASES = {
     "stretch not a pair": ("[data]\nstretches = [720, 820]", "data.stretches: must be a list of "
                            "[start, end] pairs of route metres, got [720, 820]"),
     "stretches and length": ("[data]\nlength_m = 500\nstretches = [[0, 100]]",
-                             "data.stretches: positions on the scenario's own route: give them "
-                             "without data.length_m (a route of another length is another world)"),
+                             "data.stretches: metres of the scenario's own route, so not with a "
+                             "length_m (a route of another length is another world)"),
+    "no stretch for the time-gap query": (
+        "[data]\nscenario = 'paper'\nstretches = [[3410, 3510]]",
+        "data.stretches: no stretch lies where the query_timegap traverse drives (0..1000 m of "
+        "the route); give one there, or leave that traverse out (data.traverses)"),
 }
 
 

@@ -144,4 +144,17 @@ def test_figure_6_names_a_place_by_its_slice_and_its_metres_on_figure_5s_axis(tm
     names = slice_names(sel)
     slices = sel.segmentation.slices
     assert list(dict.fromkeys(names)) == [f"{r.log}/{r.slice_id}" for r in slices.itertuples()]
-    assert (names.index == sel.table["place_id"].to_numpy()).all()
+    assert len(names) == len(x) == len(sel.table)  # by place row
+
+
+def test_the_tables_beside_the_papers_head_our_columns_with_our_own_tolerances():
+    """Our first tolerance of 0.1 m stands beside the paper's 0.25 m: the header says 0.1 m."""
+    from types import SimpleNamespace
+
+    from placecam.report.html import _header, _ours_headers
+
+    ev = SimpleNamespace(conf=SimpleNamespace(thresholds=[(0.1, 1.0), (0.5, 5.0), (5.0, 10.0)]))
+    h = _ours_headers(ev)
+    assert h == {"ours_r025": "ours .1m/1deg", "ours_r05": "ours .5m/5deg",
+                 "ours_r5": "ours 5m/10deg"}
+    assert _header("paper_r025", h) == "paper .25 m" and _header("ours_km", h) == "ours: km failed"

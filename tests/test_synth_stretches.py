@@ -234,3 +234,32 @@ def test_a_folder_rendered_over_other_stretches_is_refused(tmp_path):
     with pytest.raises(InputError, match="stretches: .* there, .* now"):
         generate(tmp_path, "demo", seed=0, traverses=["training"], frames={"training": []},
                  progress=False, workers=1, stretches=[[720, 820]])
+
+
+def test_writing_the_scenarios_own_stretches_out_keeps_the_data_stages_key():
+    """configs/demo.toml's stretches are the demo scenario's own: an experiment folder of the
+    releases before the option keeps its data stage; other stretches are another key."""
+    from placecam.config import DataConfig
+
+    own = DataConfig(scenario="demo", stretches=[list(p) for p in DEMO_STRETCHES]).stage_key()
+    assert own == DataConfig(scenario="demo").stage_key() and "stretches" not in own
+    other = DataConfig(scenario="demo", stretches=[[720, 820]]).stage_key()
+    assert other["stretches"] == [[720.0, 820.0]]
+    assert DataConfig(scenario="paper", stretches=[]).stage_key() == DataConfig(
+        scenario="paper").stage_key()
+
+
+def test_the_planned_route_positions_follow_the_stretches_scene_json_records():
+    """A folder rendered over a stretch of the user's: its frames' route metres are those of
+    the stretch (the calibration study and the contact sheet read them)."""
+    from placecam.synth.writer import planned_route_s
+
+    scene = {"scenario": "paper", "seed": 0, "gnss_sigma_m": 2.0,
+             "stretches": [{"s_start_m": 3410.0, "s_end_m": 3510.0}]}
+    s = planned_route_s(Path("data"), scene, "training", 100)
+    assert s.min() >= 3410.0 and s.max() <= 3510.0
+    from placecam.errors import InputError
+
+    with pytest.raises(InputError, match="training: 100 frames on disk but 600 planned"):
+        planned_route_s(Path("data"), {**scene, "scenario": "demo", "stretches": [
+            {"s_start_m": a, "s_end_m": b} for a, b in DEMO_STRETCHES]}, "training", 100)

@@ -68,9 +68,28 @@ class DataConfig:
                 isinstance(p, (list, tuple)) and len(p) == 2 for p in self.stretches):
             raise InputError(f"must be a list of [start, end] pairs of route metres, got "
                              f"{self.stretches!r}", "data.stretches")
-        if self.scenario in SCENARIOS:  # an unknown scenario is refused where it is read
-            sc = SCENARIOS[self.scenario].with_stretches(self.stretches)
-            self.stretches = [list(p) for p in sc.stretches]
+        if self.scenario not in SCENARIOS:  # an unknown scenario is refused where it is read
+            return
+        sc = SCENARIOS[self.scenario].with_stretches(self.stretches)
+        self.stretches = [list(p) for p in sc.stretches]
+        tg = sc.timegap_range
+        if (tg and sc.stretches and "query_timegap" in (self.traverses or sc.traverses)
+                and not any(a < tg[1] and b > tg[0] for a, b in sc.stretches)):
+            raise InputError(f"no stretch lies where the query_timegap traverse drives ({tg[0]:g}"
+                             f"..{tg[1]:g} m of the route); give one there, or leave that "
+                             "traverse out (data.traverses)", "data.stretches")
+
+    def stage_key(self) -> dict:
+        """This configuration as a stage key: ``stretches`` left out when not given or the
+        scenario's own, so a folder of the releases before the option, or one whose
+        configuration writes the scenario's stretches out (configs/demo.toml), keeps its key."""
+        from .synth.scenarios import SCENARIOS
+
+        d = as_plain(self)
+        own = SCENARIOS[self.scenario].stretches if self.scenario in SCENARIOS else ()
+        if d["stretches"] is None or [tuple(map(float, p)) for p in d["stretches"]] == list(own):
+            del d["stretches"]
+        return d
 
     def _check_source_keys(self) -> None:
         """A key of the other source is an error naming it: a kapture path with the synthetic

@@ -265,10 +265,7 @@ def _data_stage(x: _Experiment) -> None:
     if conf.data.source == "synth":  # a new version of the world renders other images
         from .synth.writer import WORLD_VERSION
 
-        data = as_plain(conf.data)
-        if data["stretches"] is None:  # not given: the key of the releases before the option
-            del data["stretches"]
-        key = {"data": data, "world_version": WORLD_VERSION}
+        key = {"data": conf.data.stage_key(), "world_version": WORLD_VERSION}
     x.run.stage("data", key, [], outputs, make_data)
 
 
@@ -463,7 +460,7 @@ def _time_offset_level_stages(x: _Experiment, offset_ms: float, loc_conf: dict,
                                                     "time_offset_frames"]
     if offset_ms:
         query, feats = d / "data" / "query_frames", d / "features" / "query.h5"
-        x.run.stage(f"{pre}_data", {"data": conf.data, "offset_ms": offset_ms},
+        x.run.stage(f"{pre}_data", {"data": conf.data.stage_key(), "offset_ms": offset_ms},
                     ["data", "time_offset_frames"], [query / "sensors" / "records_camera.txt"],
                     lambda: to.render_offset_query(d / "data", offset_ms, conf.data,
                                                    conf.workers, synced))

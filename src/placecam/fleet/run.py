@@ -218,9 +218,9 @@ def _data_stage(x: FleetRun) -> None:
         generate(x.exp / "data", scenario=d.scenario, seed=d.seed, length_m=d.length_m,
                  size=tuple(d.size) if d.size else None, traverses=list(x.dirs),
                  gnss_sigma_m=d.gnss_sigma_m, workers=x.conf.workers,
-                 executor=x.conf.executor, scheduler=x.conf.scheduler)
+                 executor=x.conf.executor, scheduler=x.conf.scheduler, stretches=d.stretches)
 
-    key = {"data": d, "world_version": WORLD_VERSION, "fleet_version": FLEET_VERSION}
+    key = {"data": d.stage_key(), "world_version": WORLD_VERSION, "fleet_version": FLEET_VERSION}
     x.run.stage("data", key, [], [p / "sensors" / "records_camera.txt" for p in x.dirs.values()],
                 make_data)
 

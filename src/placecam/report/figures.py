@@ -56,7 +56,8 @@ def plot_slice_recall(ev: Evaluation, policy: str, path: Path, title: str | None
 
 
 def per_place_recall(ev: Evaluation, policy: str, level: int = 0) -> pd.Series:
-    """Query recall per assigned place for a policy (index: place_id)."""
+    """Query recall per assigned place for a policy (index: the evaluation's place_id, the
+    place's row in the selection)."""
     pf = ev.per_frame[(ev.per_frame["policy"] == policy) & (ev.per_frame["place_id"] >= 0)]
     return pf.groupby("place_id")[f"recalled_{level}"].mean() * 100.0
 
@@ -81,12 +82,12 @@ def _with_breaks(x: np.ndarray, y: np.ndarray, cuts: np.ndarray) -> tuple[np.nda
 
 def place_axis(sel: Selection) -> tuple[pd.Series, np.ndarray, float]:
     """Figure 5's axis: each place's centre in metres along the route, the gaps of a route
-    recorded in stretches cut out (place_id -> metres), where the cuts lie, and the place
-    stride. Figure 6 names its places by the same metres."""
+    recorded in stretches cut out (by place row), where the cuts lie, and the place stride.
+    Figure 6 names its places by the same metres."""
     s_route = sel.places.centre_s
     width = max(float(np.median(np.diff(s_route))) if len(s_route) > 1 else 10.0, 1e-3)
     x, cuts = _cut_gaps(s_route, width)
-    return pd.Series(x, index=sel.table["place_id"].to_numpy()), cuts, width
+    return pd.Series(x), cuts, width  # by place row, as the evaluation's place_id counts
 
 
 def slice_label(log: str, slice_id: int) -> str:
@@ -95,11 +96,10 @@ def slice_label(log: str, slice_id: int) -> str:
 
 
 def slice_names(sel: Selection) -> pd.Series:
-    """The slice of every place (place_id -> :func:`slice_label`)."""
+    """The slice of every place, by place row (:func:`slice_label`)."""
     names = {int(r.slice_id): slice_label(r.log, r.slice_id)
              for r in sel.segmentation.slices.itertuples()}
-    return pd.Series([names.get(int(k), str(k)) for k in sel.table["slice_id"]],
-                     index=sel.table["place_id"].to_numpy())
+    return pd.Series([names.get(int(k), str(k)) for k in sel.table["slice_id"]])
 
 
 def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
@@ -111,7 +111,7 @@ def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
     cams = sel.cameras
     s_route = sel.places.centre_s
     x, cuts, width = place_axis(sel)
-    s = x.reindex(t["place_id"]).to_numpy()
+    s = x.to_numpy()
     fig, axes = plt.subplots(2, 1, figsize=(10.0, 5.5), sharex=True,
                              gridspec_kw={"height_ratios": [1, 1.6]})
     ci = pd.Index(cams).get_indexer(t["chosen_camera"])
@@ -137,7 +137,7 @@ def plot_place_choices(ev: Evaluation, sel: Selection, path: Path) -> Path:
                      ha="center", va="bottom", color="#444444",
                      transform=axes[0].get_xaxis_transform())
     for pol, colour, lw in (("static", "#aaaaaa", 3.0), ("dynamic", OK_COLOUR, 1.3)):
-        rec = per_place_recall(ev, pol).reindex(t["place_id"]).to_numpy()
+        rec = per_place_recall(ev, pol).reindex(range(len(t))).to_numpy()  # by place row
         axes[1].step(*_with_breaks(s, rec, cuts), where="mid", color=colour, lw=lw,
                      label=POLICY_NAMES[pol])
     axes[1].set_ylim(-2, 102)
@@ -244,7 +244,8 @@ def plot_image_pairs(ev: Evaluation, sel: Selection, query, path: Path, n: int =
                                      (row[1], r.camera, r.t_err_m, "dynamic")):
             if fr is not None and cam in fr.images and query.image_path(fr, cam).exists():
                 ax.imshow(np.asarray(Image.open(query.image_path(fr, cam))))
-            ax.set_title(f"{r.case}: {names[r.place_id]}, place at {x[r.place_id]:.0f} m\n"
+            k = int(r.place_id)  # the evaluation's place row
+            ax.set_title(f"{r.case}: {names.iloc[k]}, place at {x.iloc[k]:.0f} m\n"
                          f"{label} camera {cam}: {_error_text(terr)}", fontsize=8.5)
             ax.axis("off")
     return _save(fig, path)

@@ -56,8 +56,8 @@ def _fmt(v) -> str:
 
 # Column headers as a reader reads them (the tables' own names stay those of their CSV files)
 _HEADERS = {
-    **{f"{who}_{k}": f"{who} {tol}" for who in ("ours", "paper")
-       for k, tol in (("r025", ".25 m"), ("r05", ".5 m"), ("r5", "5 m"))},
+    **{f"paper_{k}": f"paper {tol}" for k, tol in (("r025", ".25 m"), ("r05", ".5 m"),
+                                                   ("r5", "5 m"))},
     "ours_failed": "ours: failed slices", "ours_percent": "ours: % of slices",
     "ours_km": "ours: km failed", "paper_failed": "paper: failed slices",
     "paper_percent": "paper: % of slices", "env": "environment",
@@ -78,13 +78,22 @@ def _ablation_headers(cols: list[str]) -> dict[str, str]:
     return out
 
 
-def _header(c) -> str:
-    return " ".join(map(str, c)) if isinstance(c, tuple) else _HEADERS.get(str(c), str(c))
+def _ours_headers(ev: Evaluation) -> dict[str, str]:
+    """The side-by-side tables' ``ours_r025``, ``ours_r05``, ``ours_r5``: our recall at our
+    first three tolerances (the paper's are 0.25, 0.5 and 5 m)."""
+    return {f"ours_{k}": f"ours {threshold_label(*th)}"
+            for k, th in zip(("r025", "r05", "r5"), ev.conf.thresholds)}
 
 
-def _table(df: pd.DataFrame, index: bool = False) -> str:
+def _header(c, headers: dict[str, str]) -> str:
+    if isinstance(c, tuple):
+        return " ".join(map(str, c))
+    return headers.get(str(c)) or _HEADERS.get(str(c), str(c))
+
+
+def _table(df: pd.DataFrame, index: bool = False, headers: dict[str, str] | None = None) -> str:
     d = df.reset_index() if index else df
-    head = "".join(f"<th>{html.escape(_header(c))}</th>" for c in d.columns)
+    head = "".join(f"<th>{html.escape(_header(c, headers or {}))}</th>" for c in d.columns)
     rows = ["<tr>" + "".join(f"<td>{_fmt(r[c])}</td>" for c in d.columns) + "</tr>"
             for r in d.to_dict("records")]  # to_dict keeps each column's type (iterrows would upcast ints)
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
@@ -241,7 +250,8 @@ def _table1_section(ev: Evaluation, main_name: str) -> list[str]:
         piv = cell.pivot(index="method", columns="env", values="v").reindex(list(dict.fromkeys(side["method"])))
         piv = piv[list(dict.fromkeys(side["env"]))]
         parts.append(_table(piv, index=True))
-        parts.append("<details><summary>all three tolerances</summary>" + _table(side) + "</details>")
+        parts.append("<details><summary>all three tolerances</summary>"
+                     + _table(side, headers=_ours_headers(ev)) + "</details>")
         parts.append('<p class="note">Our logs are synthetic stand-ins matched to the paper\'s by '
                      "environment type; the numbers are not expected to be equal, only comparable in shape.</p>")
     return parts
@@ -266,7 +276,8 @@ def _table2_sections(evaluations: dict[str, Evaluation], main_name: str) -> list
         parts.append(_summary_table(e))
         t2 = table2_side_by_side(e)
         if len(t2):
-            parts.append("<h3>Beside the paper (five-year gap, Table II)</h3>" + _table(t2))
+            parts.append("<h3>Beside the paper (five-year gap, Table II)</h3>"
+                         + _table(t2, headers=_ours_headers(e)))
     return parts
 
 

@@ -170,7 +170,8 @@ def render_offset_query(out_dir: Path, offset_ms: float, data_conf, workers: int
                    length_m=data_conf.length_m,
                    size=tuple(data_conf.size) if data_conf.size else None, traverses=["query"],
                    gnss_sigma_m=data_conf.gnss_sigma_m, workers=workers, progress=False,
-                   capture_offset_ms=offset_ms, frames={"query": frame_indices(synced)})
+                   capture_offset_ms=offset_ms, frames={"query": frame_indices(synced)},
+                   stretches=data_conf.stretches)
     sub = out_dir / "query_frames"
     shutil.rmtree(sub, ignore_errors=True)
     trig = {r[2]: int(r[0]) for r in _rows(synced / "sensors" / "records_camera.txt")[1]}

@@ -74,8 +74,8 @@ def traverse_epoch(name: str) -> str:
 
 
 # stretches are metres of the scenario's own route; a route of another length is another world
-STRETCHES_WITH_LENGTH = ("positions on the scenario's own route: give them without "
-                         "data.length_m (a route of another length is another world)")
+STRETCHES_WITH_LENGTH = ("metres of the scenario's own route, so not with a length_m (a route "
+                         "of another length is another world)")
 
 FORMAT_VERSION = 1
 # Bumped whenever the same arguments would render different images (a folder made by another
@@ -196,8 +196,11 @@ def generate(
     keep = kept_frames(sc, plans)
     empty = [n for n in names if len(keep[n]) == 0]
     if empty:
-        raise InputError(f"scenario {sc.name!r}: no frame of the {empty[0]} traverse lies in a "
-                         "stretch")
+        route_s = plans[empty[0]].s
+        raise InputError(f"no frame of the {empty[0]} traverse lies in a stretch (it drives "
+                         f"{np.floor(route_s[0]):.0f}..{np.ceil(route_s[-1]):.0f} m of the route); give one there, or leave that "
+                         "traverse out (data.traverses)",
+                         "data.stretches" if stretches is not None else f"scenario {sc.name}")
     if frames is not None:
         frames = _check_frames(frames, names, plans)
     rig = make_rig(seed, width, height, capture_offset_ms=capture_offset_ms)
@@ -547,8 +550,12 @@ def _index_ranges(idx: np.ndarray) -> list[list[int]]:
 
 
 def planned_route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray:
-    """Route position (centreline s) of each frame of a traverse, from the generator's plan."""
-    key = (scene["scenario"], scene["seed"], scene.get("length_m_argument"), scene["gnss_sigma_m"])
+    """Route position (centreline s) of each frame of a traverse, from the generator's plan
+    (over the stretches scene.json records, the scenario's own or those it was given)."""
+    length = scene.get("length_m_argument")
+    stretches = None if length is not None else tuple(
+        (float(d["s_start_m"]), float(d["s_end_m"])) for d in scene.get("stretches", []))
+    key = (scene["scenario"], scene["seed"], length, scene["gnss_sigma_m"], stretches)
     s = _planned_s(*key)[name]  # the frames written (a stretch scenario's: those in stretches)
     if len(s) != n:
         raise InputError(f"{name}: {n} frames on disk but {len(s)} planned", out_dir)
@@ -556,7 +563,7 @@ def planned_route_s(out_dir: Path, scene: dict, name: str, n: int) -> np.ndarray
 
 
 @functools.lru_cache(maxsize=4)
-def _planned_s(scenario: str, seed: int, length_m, gnss_sigma_m: float) -> dict:
-    sc, _, plans = build(scenario, seed, length_m, gnss_sigma_m)
+def _planned_s(scenario: str, seed: int, length_m, gnss_sigma_m: float, stretches) -> dict:
+    sc, _, plans = build(scenario, seed, length_m, gnss_sigma_m, stretches)
     keep = kept_frames(sc, plans)
     return {k: p.s[keep[k]] for k, p in plans.items()}
