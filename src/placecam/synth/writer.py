@@ -194,13 +194,8 @@ def generate(
         if n not in plans:
             raise InputError(f"unknown traverse {n!r}; known: {list(plans)}")
     keep = kept_frames(sc, plans)
-    empty = [n for n in names if len(keep[n]) == 0]
-    if empty:
-        route_s = plans[empty[0]].s
-        raise InputError(f"no frame of the {empty[0]} traverse lies in a stretch (it drives "
-                         f"{np.floor(route_s[0]):.0f}..{np.ceil(route_s[-1]):.0f} m of the route); give one there, or leave that "
-                         "traverse out (data.traverses)",
-                         "data.stretches" if stretches is not None else f"scenario {sc.name}")
+    _check_kept(names, keep, plans, "data.stretches" if stretches is not None
+                else f"scenario {sc.name}")
     if frames is not None:
         frames = _check_frames(frames, names, plans)
     rig = make_rig(seed, width, height, capture_offset_ms=capture_offset_ms)
@@ -247,6 +242,17 @@ def scenario_logs(sc: Scenario, world: World, plans: dict[str, TraversePlan],
     if sc.stretches:
         return stretch_logs_table(world, plans[train], keep[train], sc.stretches)
     return logs_table(world, plans[train])
+
+
+def _check_kept(names: list[str], keep: dict[str, np.ndarray], plans: dict, where: str) -> None:
+    """Every traverse to write has a frame in the stretches."""
+    empty = [n for n in names if len(keep[n]) == 0]
+    if empty:
+        route_s = plans[empty[0]].s
+        raise InputError(f"no frame of the {empty[0]} traverse lies in a stretch (it drives "
+                         f"{np.floor(route_s[0]):.0f}..{np.ceil(route_s[-1]):.0f} m of the "
+                         "route); give one there, or leave that traverse out (data.traverses)",
+                         where)
 
 
 def _check_frames(frames: dict, names: list[str], plans: dict) -> dict[str, list[int]]:
