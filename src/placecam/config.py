@@ -59,18 +59,13 @@ class DataConfig:
 
     def _check_stretches(self) -> None:
         """[start, end] pairs on the scenario's own route, checked before any work."""
-        from .synth.scenarios import SCENARIOS
-        from .synth.writer import STRETCHES_WITH_LENGTH
+        from .synth.scenarios import SCENARIOS, STRETCHES_WITH_LENGTH
 
         if self.length_m is not None:
             raise InputError(STRETCHES_WITH_LENGTH, "data.stretches")
-        if not isinstance(self.stretches, (list, tuple)) or not all(
-                isinstance(p, (list, tuple)) and len(p) == 2 for p in self.stretches):
-            raise InputError(f"must be a list of [start, end] pairs of route metres, got "
-                             f"{self.stretches!r}", "data.stretches")
         if self.scenario not in SCENARIOS:  # an unknown scenario is refused where it is read
             return
-        sc = SCENARIOS[self.scenario].with_stretches(self.stretches)
+        sc = SCENARIOS[self.scenario].with_stretches(self.stretches)  # pairs, on the route
         self.stretches = [list(p) for p in sc.stretches]
         tg = sc.timegap_range
         if (tg and sc.stretches and "query_timegap" in (self.traverses or sc.traverses)

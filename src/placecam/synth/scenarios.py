@@ -19,6 +19,11 @@ from .conditions import CONDITIONS, FLEET_TRAVERSES
 ALL_TRAVERSES = ("mapping", "training", "query", "query_timegap")
 
 
+# stretches are metres of the scenario's own route; a route of another length is another world
+STRETCHES_WITH_LENGTH = ("metres of the scenario's own route, so not with a length_m (a route "
+                         "of another length is another world)")
+
+
 def check_stretches(stretches, length_m: float, where: str) -> None:
     """Stretches lie on the route (0..``length_m``), each after the one before it."""
     end = 0.0

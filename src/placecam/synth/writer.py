@@ -46,7 +46,7 @@ from .rig import (
     RIG_ID,
     make_rig,
 )
-from .scenarios import ALL_TRAVERSES, SCENARIOS, Scenario
+from .scenarios import ALL_TRAVERSES, SCENARIOS, STRETCHES_WITH_LENGTH, Scenario
 from .scene import World
 from .traverses import (
     SLAM_POS_SIGMA_M,
@@ -72,10 +72,6 @@ def traverse_epoch(name: str) -> str:
     """The world a traverse sees: a paper traverse's epoch, a fleet traverse's date."""
     return EPOCH[name] if name in EPOCH else CONDITIONS[name]["date"]
 
-
-# stretches are metres of the scenario's own route; a route of another length is another world
-STRETCHES_WITH_LENGTH = ("metres of the scenario's own route, so not with a length_m (a route "
-                         "of another length is another world)")
 
 FORMAT_VERSION = 1
 # Bumped whenever the same arguments would render different images (a folder made by another
